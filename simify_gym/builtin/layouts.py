@@ -1,0 +1,241 @@
+"""The three built-in scenes of the paper's tasks: objects, table and task, as scene.json data.
+
+Sizes and masses are those of the real household objects the paper uses. Each object is a
+procedural mesh (see :mod:`simify_gym.builtin.shapes`); ``parts=True`` asks for a CoACD
+convex decomposition because the shape is not convex (a roll of tape, a bottle's neck).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import trimesh
+
+from simify_gym.builtin import shapes
+
+UPRIGHT = [1.0, 0.0, 0.0, 0.0]
+TABLE = {"type": "box", "size": [1.4, 1.4, 0.05], "top_z": 0.0, "friction": 0.6, "restitution": 0.0}
+
+
+def _axis_angle_quat(axis: str, angle: float) -> list[float]:
+    half = angle / 2
+    q = [math.cos(half), 0.0, 0.0, 0.0]
+    q["xyz".index(axis) + 1] = math.sin(half)
+    return q
+
+
+@dataclass
+class BuiltinObject:
+    """One object of a built-in scene: its mesh, physics and placement on the table."""
+
+    name: str
+    role: str
+    mesh: trimesh.Trimesh
+    position: list[float]
+    quat: list[float] = field(default_factory=lambda: list(UPRIGHT))
+    mass: float | None = None
+    friction: float = 0.5
+    restitution: float = 0.0
+    center_of_mass: list[float] | None = None
+    parts: bool = False
+    description: str = ""
+
+
+@dataclass
+class BuiltinScene:
+    """A built-in scene: objects plus the task block of scene.json."""
+
+    name: str
+    objects: list[BuiltinObject]
+    task: dict
+    noise: dict = field(default_factory=lambda: {"position_std": 0.01, "rotation_std": 0.02})
+
+
+def stacking() -> BuiltinScene:
+    """Stack a camera box, a glass bottle and a roll of tape into the tallest tower.
+
+    Free: order, z, roll, pitch; the stack stands at (x, y) = (0, 0) with yaw 0.
+    """
+    box = shapes.box((0.14, 0.10, 0.09))
+    glass = shapes.bottle(
+        radius=0.035, height=0.22, neck_radius=0.013, neck_length=0.05, shoulder_length=0.05
+    )
+    tape = shapes.tape_roll(outer_radius=0.05, inner_radius=0.038, width=0.05)
+    objects = [
+        BuiltinObject(
+            "camera_box",
+            "movable",
+            box,
+            [-0.30, 0.30, 0.045],
+            mass=0.35,
+            friction=0.6,
+            description="retail box of a compact camera, cardboard",
+        ),
+        BuiltinObject(
+            "glass_bottle",
+            "movable",
+            glass,
+            [-0.30, 0.0, 0.11],
+            mass=0.45,
+            friction=0.4,
+            parts=True,
+            description="empty glass bottle with a neck",
+        ),
+        BuiltinObject(
+            "tape_roll",
+            "movable",
+            tape,
+            [-0.30, -0.30, 0.025],
+            mass=0.12,
+            friction=0.7,
+            parts=True,
+            description="roll of packing tape",
+        ),
+    ]
+    tallest = sum(float(o.mesh.extents.max()) for o in objects)
+    task = {
+        "name": "stacking",
+        "free_dofs": ["z", "roll", "pitch"],
+        "bounds": {
+            "z": [0.0, 0.45],
+            "roll": [-math.pi, math.pi],
+            "pitch": [-math.pi / 2, math.pi / 2],
+        },
+        "fixed": {"x": 0.0, "y": 0.0, "yaw": 0.0},
+        "params": {},
+        "score_range": [0.0, round(tallest, 4)],
+    }
+    return BuiltinScene("stacking", objects, task)
+
+
+def cantilever() -> BuiltinScene:
+    """Build the longest structure out from a heavy support box without touching the table.
+
+    Free: order, y, z, yaw; x is fixed at the support's centre. The structure grows along +y.
+    """
+    support = shapes.box((0.30, 0.30, 0.20))
+    smoothie = shapes.bottle(
+        radius=0.04, height=0.20, neck_radius=0.02, neck_length=0.025, shoulder_length=0.03
+    )
+    paper_box = shapes.box((0.33, 0.045, 0.045))
+    objects = [
+        BuiltinObject(
+            "support_box",
+            "static",
+            support,
+            [0.0, 0.0, 0.10],
+            friction=1.2,
+            description="weighed-down support box with high-friction tape on its edge",
+        ),
+        BuiltinObject(
+            "smoothie_bottle",
+            "movable",
+            smoothie,
+            [0.25, -0.30, 0.10],
+            mass=0.95,
+            friction=0.6,
+            parts=True,
+            description="full smoothie bottle, heavy",
+        ),
+        BuiltinObject(
+            "baking_paper_box",
+            "movable",
+            paper_box,
+            [0.25, -0.45, 0.0225],
+            mass=0.15,
+            friction=0.6,
+            description="long box of baking paper",
+        ),
+    ]
+    task = {
+        "name": "cantilever",
+        "free_dofs": ["y", "z", "yaw"],
+        "bounds": {"y": [-0.10, 0.40], "z": [0.20, 0.45], "yaw": [-math.pi, math.pi]},
+        "fixed": {"x": 0.0, "roll": 0.0, "pitch": 0.0},
+        "params": {"support": "support_box", "edge": "+y", "touch_tolerance": 0.005},
+        "score_range": [0.0, round(float(paper_box.extents.max()), 4)],
+    }
+    return BuiltinScene("cantilever", objects, task)
+
+
+def dominoes() -> BuiltinScene:
+    """Knock over a bottom-heavy tea bottle with a tall bottle and a heavy tin can.
+
+    Free: order, x, y, z of both movable objects inside a 70 x 10 x 70 cm box. A static pile
+    of books with one leaning book makes a ramp down towards the target; the can lies on its
+    side so that it can roll.
+    """
+    ramp_angle = math.atan2(0.10, 0.26)
+    pile = shapes.box((0.20, 0.20, 0.10))
+    book = shapes.box((0.28, 0.20, 0.03))
+    target = shapes.bottle(
+        radius=0.03, height=0.20, neck_radius=0.015, neck_length=0.03, shoulder_length=0.03
+    )
+    tall = shapes.bottle(
+        radius=0.035, height=0.28, neck_radius=0.014, neck_length=0.06, shoulder_length=0.05
+    )
+    can = shapes.cylinder(radius=0.04, height=0.11)
+    # The leaning book rests with its upper end on the pile and its lower end on the table.
+    book_centre = [
+        0.10 + 0.13 * math.cos(ramp_angle) - 0.015 * math.sin(ramp_angle),
+        0.0,
+        0.10 - 0.13 * math.sin(ramp_angle) + 0.015 * math.cos(ramp_angle) - 0.002,
+    ]
+    objects = [
+        BuiltinObject(
+            "book_pile", "static", pile, [0.0, 0.0, 0.05], friction=0.5, description="pile of books"
+        ),
+        BuiltinObject(
+            "ramp_book",
+            "static",
+            book,
+            book_centre,
+            _axis_angle_quat("y", ramp_angle),
+            friction=0.5,
+            description="book leaning on the pile: a ramp down towards +x",
+        ),
+        BuiltinObject(
+            "tea_bottle",
+            "target",
+            target,
+            [0.56, 0.0, 0.10],
+            mass=0.5,
+            friction=0.5,
+            center_of_mass=[0.0, 0.0, -0.05],
+            parts=True,
+            description="bottom-heavy tea bottle, the target",
+        ),
+        BuiltinObject(
+            "tall_bottle",
+            "movable",
+            tall,
+            [0.30, 0.40, 0.14],
+            mass=0.35,
+            friction=0.5,
+            parts=True,
+            description="tall green bottle",
+        ),
+        BuiltinObject(
+            "tin_can",
+            "movable",
+            can,
+            [0.50, 0.40, 0.04],
+            _axis_angle_quat("x", math.pi / 2),
+            mass=0.45,
+            friction=0.6,
+            description="heavy tin can lying on its side",
+        ),
+    ]
+    task = {
+        "name": "dominoes",
+        "free_dofs": ["x", "y", "z"],
+        "bounds": {"x": [0.0, 0.70], "y": [-0.05, 0.05], "z": [0.02, 0.70]},
+        "fixed": {},
+        "params": {},
+        "score_range": [0.0, 0.10],
+    }
+    return BuiltinScene("dominoes", objects, task)
+
+
+BUILTIN_SCENES = {"stacking": stacking, "cantilever": cantilever, "dominoes": dominoes}

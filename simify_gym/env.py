@@ -1,0 +1,312 @@
+"""``ArrangementEnv``: one step is one whole place-then-settle episode per sub-env.
+
+The action is a whole arrangement (see :mod:`simify_gym.codec`); ``step`` resets every copy to
+the initial scene, places the movable objects one by one in the decoded order at the decoded
+poses plus seeded Gaussian placement noise, lets the scene settle after each placement and
+returns the task reward. Outputs follow ManiSkill: batched torch tensors on ``env.device``
+(wrap with ``mani_skill.utils.wrappers.CPUGymWrapper`` for unbatched numpy at ``num_envs=1``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium.utils import seeding
+from mani_skill.envs.sapien_env import BaseEnv
+
+from simify_gym.codec import Arrangement, ArrangementCodec
+from simify_gym.geometry import quat_multiply, small_rotation_quat
+from simify_gym.rollout import EpisodeResult, SettleConfig, run_episodes
+from simify_gym.scene_format import SceneSpec, load_scene
+from simify_gym.sim.bodies import CpuBodies, GpuBodies
+from simify_gym.sim.build import CopyLayout, SceneBuilder
+from simify_gym.tasks import make_task
+
+BACKENDS = ("auto", "cpu", "gpu")
+DEFAULT_SEED = 2022  # ManiSkill seeds a new env with 2022 too
+
+
+def resolve_backend(sim_backend: str) -> str:
+    """``"cpu"`` or ``"gpu"`` for a requested backend (``"auto"`` takes the GPU when CUDA works)."""
+    aliases = {"physx_cpu": "cpu", "physx_cuda": "gpu", "cuda": "gpu"}
+    backend = aliases.get(sim_backend, sim_backend)
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown sim_backend {sim_backend!r}; choose one of {list(BACKENDS)}")
+    if backend == "auto":
+        backend = "gpu" if torch.cuda.is_available() else "cpu"
+    if backend == "gpu" and not torch.cuda.is_available():
+        raise RuntimeError("sim_backend='gpu' needs a CUDA device; none is visible (use 'cpu')")
+    return backend
+
+
+class ArrangementEnv(BaseEnv):
+    """Arrangement search over one scene, batched over ``num_envs`` copies.
+
+    Args:
+        scene: A scene directory (``simify-scene/1``) or an already loaded :class:`SceneSpec`.
+        num_envs: Number of arrangements evaluated per ``step``; rewards have shape ``(num_envs,)``.
+        sim_backend: ``"auto"``, ``"cpu"`` (copies side by side in one PhysX CPU scene) or
+            ``"gpu"`` (ManiSkill sub-scenes on ``physx_cuda``).
+        placement_noise: Std of the Gaussian position noise (m); default from the scene file.
+        rotation_noise: Std of the Gaussian rotation noise per axis (rad); default from the scene.
+        settle: :class:`SettleConfig` or a dict of its fields.
+        num_workers: CPU only: spread the copies over this many processes (one per core).
+        sim_freq: Physics steps per second.
+        **kwargs: Passed to ManiSkill's ``BaseEnv`` (e.g. ``sim_config``).
+
+    """
+
+    SUPPORTED_ROBOTS = ["none"]
+    SUPPORTED_OBS_MODES = ("state",)
+    SUPPORTED_REWARD_MODES = ("sparse",)
+    metadata = {"render_modes": []}
+
+    def __init__(
+        self,
+        scene: str | Path | SceneSpec,
+        num_envs: int = 1,
+        sim_backend: str = "auto",
+        placement_noise: float | None = None,
+        rotation_noise: float | None = None,
+        settle: SettleConfig | dict | None = None,
+        num_workers: int = 1,
+        sim_freq: int = 100,
+        **kwargs: Any,
+    ):
+        if int(num_envs) != num_envs or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if int(num_workers) != num_workers or num_workers < 1:
+            raise ValueError(f"num_workers must be a positive integer, got {num_workers!r}")
+        self.scene_spec = scene if isinstance(scene, SceneSpec) else load_scene(scene)
+        self.task = make_task(self.scene_spec)
+        self.codec = ArrangementCodec(self.scene_spec)
+        self.layout = CopyLayout.for_scene(self.scene_spec)
+        noise = self.scene_spec.placement_noise
+        self.placement_noise = float(
+            noise.position_std if placement_noise is None else placement_noise
+        )
+        self.rotation_noise = float(
+            noise.rotation_std if rotation_noise is None else rotation_noise
+        )
+        if not (self.placement_noise >= 0 and self.rotation_noise >= 0):
+            raise ValueError("placement_noise and rotation_noise must be >= 0")
+        if isinstance(settle, dict):
+            settle = SettleConfig(**settle)
+        self.settle = settle or SettleConfig()
+        self.backend_name = resolve_backend(sim_backend)
+        if self.backend_name == "gpu" and num_workers > 1:
+            raise ValueError("num_workers > 1 is for the CPU backend only")
+        self.batch_size = int(num_envs)
+        self.num_workers = int(num_workers)
+        self._num_dynamic = len(self.scene_spec.dynamic)
+        self._num_movable = len(self.scene_spec.movable)
+        self._initial = self.layout.parking.copy()
+        for i, obj in enumerate(self.scene_spec.dynamic):
+            if obj.role != "movable":
+                self._initial[i] = obj.initial_pose.as_array()
+        self._noise_seed = DEFAULT_SEED
+        self._episode = 0
+        self._bodies = None
+        self._pool = None
+        self._ready = False
+        gpu = self.backend_name == "gpu"
+        # On the CPU ManiSkill has one sub-scene: the copies live inside it (or in workers).
+        self._local_copies = self.batch_size if self.num_workers == 1 else 1
+        sim_config = kwargs.pop("sim_config", {})
+        sim_config = {
+            "sim_freq": sim_freq,
+            "control_freq": sim_freq,
+            "spacing": self.layout.spacing,
+            "scene_config": {"gravity": list(self.scene_spec.gravity)},
+            **sim_config,
+        }
+        super().__init__(
+            num_envs=self.batch_size if gpu else 1,
+            robot_uids="none",
+            sim_backend="physx_cuda" if gpu else "physx_cpu",
+            render_backend="none",
+            obs_mode="state",
+            sim_config=sim_config,
+            **kwargs,
+        )
+        self.num_envs = self.batch_size
+        self.single_action_space = gym.spaces.Box(-1.0, 1.0, (self.codec.dim,), np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (self.batch_size, self.codec.dim), np.float32)
+        if self.num_workers > 1:
+            from simify_gym.workers import WorkerPool
+
+            self._pool = WorkerPool(self, self.num_workers)
+        self._ready = True
+
+    # ------------------------------------------------------------------ spaces
+    @property
+    def single_observation_space(self) -> gym.Space:
+        """Initial pose of every dynamic body, flattened: ``(B * 7,)``."""
+        return gym.spaces.Box(-np.inf, np.inf, (self._num_dynamic * 7,), np.float32)
+
+    @property
+    def observation_space(self) -> gym.Space:
+        """Batched observation space ``(num_envs, B * 7)``."""
+        return gym.spaces.Box(-np.inf, np.inf, (self.num_envs, self._num_dynamic * 7), np.float32)
+
+    # ------------------------------------------------------------------ building
+    def _load_scene(self, options: dict):
+        builder = SceneBuilder(self.scene, self.scene_spec, self.layout)
+        if self.backend_name == "gpu":
+            builder.build_support("", np.zeros(3))
+            self._actors = builder.build_dynamic("", np.zeros(3))
+            return
+        self._offsets = self.layout.offsets(self._local_copies)
+        self._actors = []
+        for i, offset in enumerate(self._offsets):
+            builder.build_support(f"-{i}", offset)
+            self._actors.append(builder.build_dynamic(f"-{i}", offset))
+
+    def _after_reconfigure(self, options: dict):
+        if self.backend_name == "gpu":
+            self._bodies = GpuBodies(self.scene, self._actors)
+            return
+        components = [[a._bodies[0] for a in copy] for copy in self._actors]
+        self._bodies = CpuBodies(self.scene, components, self._offsets)
+
+    # ManiSkill hooks that assume a robot or loop over every actor.
+    def _get_obs_agent(self):
+        return dict()
+
+    def get_state_dict(self):
+        """No robot and no persistent state: every step starts from the initial scene."""
+        return dict()
+
+    def _clear_sim_state(self):
+        # Every step teleports all bodies to rest itself; BaseEnv's loop is slow at many copies.
+        pass
+
+    def get_obs(self, info: dict | None = None, unflattened: bool = False):
+        """Initial poses of the dynamic bodies, ``(num_envs, B * 7)`` float32."""
+        flat = torch.as_tensor(self._initial.reshape(-1), dtype=torch.float32, device=self.device)
+        return flat.repeat(self.num_envs, 1)
+
+    # ------------------------------------------------------------------ episode API
+    def reset(self, seed: int | list[int] | None = None, options: dict | None = None):
+        """Reset the noise stream (``seed``) and return the initial observation.
+
+        Every ``step`` restarts from the initial scene anyway; reset only seeds the placement
+        noise: the same seed gives the same rewards for the same actions on one CPU process.
+        """
+        if not self._ready:  # BaseEnv.__init__ builds the scene through its own reset
+            return super().reset(seed=seed, options=options)
+        if options and options.get("reconfigure"):
+            raise ValueError("ArrangementEnv does not reconfigure: make a new env for a new scene")
+        if isinstance(seed, (list, tuple, np.ndarray)):
+            seed = int(seed[0])
+        if seed is not None:
+            self._np_random, self._np_random_seed = seeding.np_random(int(seed))
+            self._noise_seed = int(seed)
+        self._episode = 0
+        return self.get_obs(), {"reconfigure": False}
+
+    def step(self, action):
+        """Run one episode per sub-env.
+
+        Args:
+            action: ``(num_envs, dim)`` (or ``(dim,)`` when ``num_envs == 1``) in ``[-1, 1]``;
+                values outside are clipped. numpy or torch.
+
+        Returns:
+            ``obs, reward, terminated, truncated, info``: reward ``(num_envs,)``; terminated is
+            all True (every episode is one step); info holds ``task_score`` (%), ``settled``,
+            ``failed``, ``fell``, ``final_poses``, ``order`` and ``goal_poses``.
+
+        Raises:
+            ValueError: Wrong shape, or NaN / infinite entries.
+
+        """
+        if isinstance(action, torch.Tensor):
+            action = action.detach().cpu().numpy()
+        checked = self.codec.check(action, self.num_envs)
+        arrangement = self.codec.decode(checked)
+        goals = self.noisy_goals(arrangement, self._draw_noise())
+        self._episode += 1
+        result = self.run_arrangements(arrangement.order, goals)
+        device = self.device
+
+        def tensor(x, dtype=torch.float32):
+            return torch.as_tensor(np.asarray(x), dtype=dtype, device=device)
+
+        info = {
+            "task_score": tensor(self.task.score(result.reward)),
+            "settled": tensor(result.settled, torch.bool),
+            "failed": tensor(result.failed, torch.bool),
+            "fell": tensor(result.fell, torch.bool),
+            "final_poses": tensor(result.final_poses),
+            "order": tensor(arrangement.order, torch.int64),
+            "goal_poses": tensor(goals),
+        }
+        reward = tensor(result.reward)
+        terminated = torch.ones(self.num_envs, dtype=torch.bool, device=device)
+        truncated = torch.zeros(self.num_envs, dtype=torch.bool, device=device)
+        return self.get_obs(), reward, terminated, truncated, info
+
+    def decode(self, action) -> Arrangement:
+        """Flat actions to an :class:`Arrangement` (order and goal poses, no noise)."""
+        if isinstance(action, torch.Tensor):
+            action = action.detach().cpu().numpy()
+        return self.codec.decode(action)
+
+    def encode(self, arrangement: Arrangement) -> np.ndarray:
+        """An :class:`Arrangement` to flat actions in ``[-1, 1]``."""
+        return self.codec.encode(arrangement)
+
+    def noisy_goals(self, arrangement: Arrangement, noise: np.ndarray) -> np.ndarray:
+        """Goal poses plus noise ``(N, M, 6)``: position offsets (m) and rotation vectors (rad)."""
+        poses = np.array(arrangement.poses, dtype=np.float64)
+        poses[..., :3] += noise[..., :3]
+        poses[..., 3:] = quat_multiply(small_rotation_quat(noise[..., 3:]), poses[..., 3:])
+        return poses
+
+    def _draw_noise(self) -> np.ndarray:
+        # One stream per (seed, episode): the same seed replays the same noise.
+        rng = np.random.default_rng([self._noise_seed, self._episode])
+        shape = (self.num_envs, self._num_movable, 3)
+        return np.concatenate(
+            [
+                rng.normal(0.0, 1.0, shape) * self.placement_noise,
+                rng.normal(0.0, 1.0, shape) * self.rotation_noise,
+            ],
+            axis=-1,
+        )
+
+    def run_arrangements(self, order: np.ndarray, goals: np.ndarray) -> EpisodeResult:
+        """Place-then-settle given orders ``(N, M)`` and final goal poses ``(N, M, 7)``."""
+        if self._pool is not None:
+            return self._pool.run(order, goals)
+        return self.run_local(order, goals)
+
+    def run_local(self, order: np.ndarray, goals: np.ndarray) -> EpisodeResult:
+        """Run the episodes in this process's own copies."""
+        return run_episodes(
+            self._bodies,
+            self.layout,
+            self._initial,
+            self._num_movable,
+            self.task,
+            order,
+            goals,
+            self.settle,
+        )
+
+    def settle_dict(self) -> dict:
+        """The settle parameters as a plain dict (for plans and workers)."""
+        return asdict(self.settle)
+
+    def close(self):
+        """Stop worker processes, then close the ManiSkill env."""
+        if self._pool is not None:
+            self._pool.close()
+            self._pool = None
+        super().close()

@@ -1,0 +1,83 @@
+"""Batched rigid-body maths over numpy arrays; quaternions are wxyz, Euler angles extrinsic xyz."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+
+def euler_to_quat(rpy: np.ndarray) -> np.ndarray:
+    """Roll, pitch, yaw (about the fixed x, y, z axes) to wxyz quaternions, shape (..., 4)."""
+    rpy = np.asarray(rpy, dtype=np.float64)
+    flat = Rotation.from_euler("xyz", rpy.reshape(-1, 3)).as_quat(scalar_first=True)
+    return _canonical(flat).reshape(*rpy.shape[:-1], 4)
+
+
+def quat_to_euler(q: np.ndarray) -> np.ndarray:
+    """Wxyz quaternions to roll, pitch, yaw (extrinsic xyz), shape (..., 3)."""
+    q = np.asarray(q, dtype=np.float64)
+    flat = Rotation.from_quat(q.reshape(-1, 4), scalar_first=True).as_euler("xyz")
+    return flat.reshape(*q.shape[:-1], 3)
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Wxyz quaternions (need not be normalised) to rotation matrices, shape (..., 3, 3)."""
+    q = np.asarray(q, dtype=np.float64)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+
+
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a * b of wxyz quaternions (rotation b first, then a)."""
+    aw, ax, ay, az = np.moveaxis(np.asarray(a, dtype=np.float64), -1, 0)
+    bw, bx, by, bz = np.moveaxis(np.asarray(b, dtype=np.float64), -1, 0)
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        -1,
+    )
+
+
+def small_rotation_quat(rotvec: np.ndarray) -> np.ndarray:
+    """Rotation vectors (axis times angle, rad) to wxyz quaternions, shape (..., 4)."""
+    rotvec = np.asarray(rotvec, dtype=np.float64)
+    flat = Rotation.from_rotvec(rotvec.reshape(-1, 3)).as_quat(scalar_first=True)
+    return flat.reshape(*rotvec.shape[:-1], 4)
+
+
+def transform_points(poses: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Move object-frame points by poses.
+
+    Args:
+        poses: ``(..., 7)`` as ``[x, y, z, qw, qx, qy, qz]``.
+        points: ``(..., V, 3)`` points in the object frame, broadcastable against ``poses``.
+
+    Returns:
+        ``(..., V, 3)`` world points.
+
+    """
+    rot = quat_to_matrix(poses[..., 3:])
+    return np.einsum("...ij,...vj->...vi", rot, points) + poses[..., None, :3]
+
+
+def quat_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angle (rad) between the rotations of two wxyz quaternion arrays."""
+    dot = np.abs(np.sum(np.asarray(a) * np.asarray(b), axis=-1))
+    return 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
+
+
+def _canonical(q: np.ndarray) -> np.ndarray:
+    # q and -q are the same rotation; keep w >= 0 so equal rotations compare equal.
+    return np.where(q[..., :1] < 0, -q, q)

@@ -1,0 +1,22 @@
+"""Stacking: the height of the highest point above the table."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from simify_gym.tasks.base import SettledScene, Task
+
+
+class Stacking(Task):
+    """Reward = height (m) of the highest point of any dynamic body above the table top.
+
+    Bodies that fell off the table do not count.
+    """
+
+    name = "stacking"
+
+    def reward(self, settled: SettledScene) -> np.ndarray:
+        """Highest point above the table per copy."""
+        top = self.world_hulls(settled.poses)[..., 2].max(axis=-1)  # (N, B)
+        top = np.where(settled.fell, -np.inf, top)
+        return np.maximum(top.max(axis=-1) - self.table_top, 0.0)
