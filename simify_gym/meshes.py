@@ -30,6 +30,8 @@ def load_visual_mesh(path: Path, scene_file: Path, field: str) -> trimesh.Trimes
     """
     mesh = _load(path, scene_file, field)
     _check_extent(mesh, path, scene_file, field)
+    # A flat mesh that is not axis-aligned passes the extent check: its hull has no volume.
+    _check_hull(mesh, f"mesh {path.name!r}", scene_file, field)
     return mesh
 
 
@@ -57,15 +59,19 @@ def load_convex_parts(path: Path, scene_file: Path, field: str) -> list[trimesh.
         raise SceneError(scene_file, field, f"mesh {path.name!r} has no faces")
     for i, part in enumerate(parts):
         _check_extent(part, path, scene_file, f"{field} (part {i})")
-        try:
-            hull_volume = part.convex_hull.volume
-        except Exception as exc:
-            raise SceneError(
-                scene_file, field, f"part {i} of {path.name!r} has no convex hull: {exc}"
-            ) from exc
-        if not hull_volume > MIN_EXTENT_M**3:
-            raise SceneError(scene_file, field, f"part {i} of {path.name!r} has no volume")
+        _check_hull(part, f"part {i} of {path.name!r}", scene_file, field)
     return parts
+
+
+def _check_hull(mesh: trimesh.Trimesh, what: str, scene_file: Path, field: str) -> None:
+    try:
+        with np.errstate(invalid="ignore", divide="ignore"):  # a flat hull has no centre of mass
+            hull_volume = mesh.convex_hull.volume
+    except Exception as exc:
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise SceneError(scene_file, field, f"{what} has no convex hull: {reason}") from exc
+    if not hull_volume > MIN_EXTENT_M**3:
+        raise SceneError(scene_file, field, f"{what} has no volume (flat or degenerate)")
 
 
 def hull_vertices(mesh: trimesh.Trimesh) -> np.ndarray:
@@ -98,6 +104,9 @@ def read_obj_objects(path: Path) -> list[trimesh.Trimesh]:
             ids = [i - 1 if i > 0 else len(vertices) + i for i in ids]
             groups[-1].extend([ids[0], ids[k], ids[k + 1]] for k in range(1, len(ids) - 1))
     verts = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    if not np.all(np.isfinite(verts)):
+        # trimesh would quietly drop them; PhysX would cook the file's raw values.
+        raise ValueError("non-finite vertex coordinates")
     return [trimesh.Trimesh(verts, np.asarray(f), process=True) for f in groups if f]
 
 

@@ -177,6 +177,7 @@ def load_scene(directory: str | Path) -> SceneSpec:
         raise SceneError(
             scene_file, "-", f"not valid JSON (line {exc.lineno}, column {exc.colno}): {exc.msg}"
         ) from exc
+    _check_finite(data, scene_file)
     _validate_schema(data, scene_file)
 
     objects = tuple(_load_object(obj, i, root, scene_file) for i, obj in enumerate(data["objects"]))
@@ -211,7 +212,29 @@ def _validate_schema(data: Any, scene_file: Path) -> None:
     errors = list(validator.iter_errors(data))
     if errors:
         best = jsonschema.exceptions.best_match(errors)
-        raise SceneError(scene_file, _json_path(best.absolute_path), best.message)
+        message = best.message
+        alternatives = (
+            [s.get("required") for s in best.validator_value] if best.validator == "oneOf" else []
+        )
+        if alternatives and all(isinstance(a, list) and len(a) == 1 for a in alternatives):
+            # "{...whole object...} is not valid under any of the given schemas" hides the cause.
+            names = [a[0] for a in alternatives]
+            found = [n for n in names if n in best.instance]
+            message = f"needs exactly one of {names}, found {found or 'none'}"
+        raise SceneError(scene_file, _json_path(best.absolute_path), message)
+
+
+def _check_finite(data: Any, scene_file: Path, path: tuple = ()) -> None:
+    # Python's json accepts NaN, Infinity and overflowing numbers such as 1e400; JSON Schema's
+    # range checks let NaN through, so reject every non-finite number here.
+    if isinstance(data, float) and not np.isfinite(data):
+        raise SceneError(scene_file, _json_path(path), f"number must be finite, got {data}")
+    if isinstance(data, dict):
+        for key, value in data.items():
+            _check_finite(value, scene_file, (*path, key))
+    elif isinstance(data, list):
+        for i, value in enumerate(data):
+            _check_finite(value, scene_file, (*path, i))
 
 
 def _json_path(path) -> str:
