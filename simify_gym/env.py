@@ -56,7 +56,8 @@ class ArrangementEnv(BaseEnv):
         rotation_noise: Std of the Gaussian rotation noise per axis (rad); default from the scene.
         settle: :class:`SettleConfig` or a dict of its fields.
         num_workers: CPU only: spread the copies over this many processes (one per core).
-        sim_freq: Physics steps per second.
+        sim_freq: Physics steps per simulated second (60 Hz: measured here to settle the
+            built-in scenes like 100 Hz, nearly twice as fast).
         **kwargs: Passed to ManiSkill's ``BaseEnv`` (e.g. ``sim_config``).
 
     """
@@ -75,7 +76,7 @@ class ArrangementEnv(BaseEnv):
         rotation_noise: float | None = None,
         settle: SettleConfig | dict | None = None,
         num_workers: int = 1,
-        sim_freq: int = 100,
+        sim_freq: int = 60,
         **kwargs: Any,
     ):
         if int(num_envs) != num_envs or num_envs < 1:
@@ -117,14 +118,20 @@ class ArrangementEnv(BaseEnv):
         gpu = self.backend_name == "gpu"
         # On the CPU ManiSkill has one sub-scene: the copies live inside it (or in workers).
         self._local_copies = self.batch_size if self.num_workers == 1 else 1
-        sim_config = kwargs.pop("sim_config", {})
+        self.user_sim_config = dict(kwargs.pop("sim_config", {}))
         sim_config = {
             "sim_freq": sim_freq,
             "control_freq": sim_freq,
             "spacing": self.layout.spacing,
-            "scene_config": {"gravity": list(self.scene_spec.gravity)},
-            **sim_config,
+            # 5 mm contact offset instead of ManiSkill's 2 cm: objects here are a few cm small,
+            # and the wider margin made every step generate contacts far from any touch.
+            "scene_config": {"gravity": list(self.scene_spec.gravity), "contact_offset": 0.005},
         }
+        for key, value in self.user_sim_config.items():
+            if isinstance(value, dict) and isinstance(sim_config.get(key), dict):
+                sim_config[key] = {**sim_config[key], **value}
+            else:
+                sim_config[key] = value
         super().__init__(
             num_envs=self.batch_size if gpu else 1,
             robot_uids="none",
@@ -298,6 +305,7 @@ class ArrangementEnv(BaseEnv):
             order,
             goals,
             self.settle,
+            self.sim_freq,
         )
 
     def settle_dict(self) -> dict:

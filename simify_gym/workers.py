@@ -23,7 +23,9 @@ def split_sizes(total: int, parts: int) -> list[int]:
     return [base + (1 if i < extra else 0) for i in range(parts)]
 
 
-def _worker_main(conn, scene_root: str, num_envs: int, settle: dict, sim_freq: int) -> None:
+def _worker_main(
+    conn, scene_root: str, num_envs: int, settle: dict, sim_freq: int, sim_config: dict
+) -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     try:
         import torch
@@ -32,7 +34,12 @@ def _worker_main(conn, scene_root: str, num_envs: int, settle: dict, sim_freq: i
         from simify_gym.env import ArrangementEnv
 
         env = ArrangementEnv(
-            scene_root, num_envs=num_envs, sim_backend="cpu", settle=settle, sim_freq=sim_freq
+            scene_root,
+            num_envs=num_envs,
+            sim_backend="cpu",
+            settle=settle,
+            sim_freq=sim_freq,
+            sim_config=sim_config,
         )
         conn.send(("ready", None))
     except Exception:
@@ -68,7 +75,14 @@ class WorkerPool:
             parent, child = ctx.Pipe()
             proc = ctx.Process(
                 target=_worker_main,
-                args=(child, str(env.scene_spec.root), size, env.settle_dict(), env.sim_freq),
+                args=(
+                    child,
+                    str(env.scene_spec.root),
+                    size,
+                    env.settle_dict(),
+                    env.sim_freq,
+                    env.user_sim_config,
+                ),
                 daemon=True,
             )
             proc.start()

@@ -497,3 +497,17 @@ def test_env_build_fails_when_physx_drops_a_part(dominoes):
     assert "'tall_bottle'" in msg
     assert "tall_bottle.collision.obj" in msg
     assert "2 convex part(s)" in msg and "cooked 1" in msg
+
+
+def test_builtin_scenes_regenerate_identically(tmp_path):
+    """The shipped scenes are what ``python -m simify_gym.builtin`` writes (deterministic)."""
+    from simify_gym.builtin import generate_all
+
+    for folder in generate_all(tmp_path):
+        shipped = builtin_scene_dir(folder.name)
+        names = sorted(p.name for p in folder.iterdir())
+        assert names == sorted(
+            p.name for p in shipped.iterdir() if not p.name.endswith(".coacd.ply")
+        )
+        for name in names:
+            assert (folder / name).read_bytes() == (shipped / name).read_bytes(), name

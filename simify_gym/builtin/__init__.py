@@ -30,8 +30,6 @@ def write_scene(scene: BuiltinScene, out_dir: Path) -> Path:
     """
     import coacd
 
-    from simify_gym.builtin.shapes import convex_parts
-
     coacd.set_log_level("error")
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
@@ -52,9 +50,9 @@ def write_scene(scene: BuiltinScene, out_dir: Path) -> Path:
                 },
             }
             obj.mesh.export(tmp / entry["visual_mesh"])
-            if obj.parts:
+            if obj.parts is not None:
                 parts = trimesh.Scene()
-                for i, part in enumerate(convex_parts(obj.mesh)):
+                for i, part in enumerate(obj.parts(obj.mesh)):
                     parts.add_geometry(part, geom_name=f"part_{i}")
                 entry["collision_mesh"] = f"{obj.name}.collision.obj"
                 parts.export(tmp / entry["collision_mesh"])
@@ -74,7 +72,10 @@ def write_scene(scene: BuiltinScene, out_dir: Path) -> Path:
             "provenance": {
                 "generator": "simify_gym.builtin",
                 "input": None,
-                "backends": {"meshes": "procedural (trimesh)", "collision": "coacd (seed 0)"},
+                "backends": {
+                    "meshes": "procedural (trimesh)",
+                    "collision": "coacd (seed 0); exact sectors for annuli",
+                },
             },
         }
         (tmp / "scene.json").write_text(json.dumps(data, indent=2) + "\n")

@@ -1,13 +1,14 @@
 """The three built-in scenes of the paper's tasks: objects, table and task, as scene.json data.
 
 Sizes and masses are those of the real household objects the paper uses. Each object is a
-procedural mesh (see :mod:`simify_gym.builtin.shapes`); ``parts=True`` asks for a CoACD
-convex decomposition because the shape is not convex (a roll of tape, a bottle's neck).
+procedural mesh (see :mod:`simify_gym.builtin.shapes`); ``parts`` gives the convex collision
+parts of a shape that is not convex: CoACD for a bottle's neck, exact sectors for a tape roll.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import trimesh
@@ -38,7 +39,7 @@ class BuiltinObject:
     friction: float = 0.5
     restitution: float = 0.0
     center_of_mass: list[float] | None = None
-    parts: bool = False
+    parts: Callable[[trimesh.Trimesh], list[trimesh.Trimesh]] | None = None
     description: str = ""
 
 
@@ -79,7 +80,7 @@ def stacking() -> BuiltinScene:
             [-0.30, 0.0, 0.11],
             mass=0.45,
             friction=0.4,
-            parts=True,
+            parts=shapes.convex_parts,
             description="empty glass bottle with a neck",
         ),
         BuiltinObject(
@@ -89,7 +90,7 @@ def stacking() -> BuiltinScene:
             [-0.30, -0.30, 0.025],
             mass=0.12,
             friction=0.7,
-            parts=True,
+            parts=lambda _: shapes.annulus_sectors(0.05, 0.038, 0.05, parts=8),
             description="roll of packing tape",
         ),
     ]
@@ -135,7 +136,7 @@ def cantilever() -> BuiltinScene:
             [0.25, -0.30, 0.10],
             mass=0.95,
             friction=0.6,
-            parts=True,
+            parts=shapes.convex_parts,
             description="full smoothie bottle, heavy",
         ),
         BuiltinObject(
@@ -203,7 +204,7 @@ def dominoes() -> BuiltinScene:
             mass=0.5,
             friction=0.5,
             center_of_mass=[0.0, 0.0, -0.05],
-            parts=True,
+            parts=shapes.convex_parts,
             description="bottom-heavy tea bottle, the target",
         ),
         BuiltinObject(
@@ -213,7 +214,7 @@ def dominoes() -> BuiltinScene:
             [0.30, 0.40, 0.14],
             mass=0.35,
             friction=0.5,
-            parts=True,
+            parts=shapes.convex_parts,
             description="tall green bottle",
         ),
         BuiltinObject(

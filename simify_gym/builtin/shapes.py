@@ -77,6 +77,29 @@ def bottle(
     return centred(trimesh.creation.revolve(np.array(profile), sections=SECTIONS))
 
 
+def annulus_sectors(
+    outer_radius: float, inner_radius: float, width: float, parts: int = 8, arc_points: int = 4
+) -> list[trimesh.Trimesh]:
+    """Exact convex decomposition of a thick annulus into equal sectors.
+
+    CoACD needs 12 parts before the hole of a tape roll stays round (with 8 its parts are
+    uneven and shrink the hole from 3.8 to 3.2 cm, so a 3.5 cm bottle no longer passes), and
+    the roll's contacts then dominate the cost of a stacking rollout. Equal sectors keep the
+    hole at ``inner_radius * cos(pi / parts)`` with fewer parts.
+    """
+    out = []
+    for i in range(parts):
+        angles = np.linspace(2 * np.pi * i / parts, 2 * np.pi * (i + 1) / parts, arc_points + 1)
+        points = [
+            (r * np.cos(a), r * np.sin(a), z)
+            for r in (inner_radius, outer_radius)
+            for a in angles
+            for z in (-width / 2, width / 2)
+        ]
+        out.append(trimesh.Trimesh(np.array(points)).convex_hull)
+    return out
+
+
 def convex_parts(mesh: trimesh.Trimesh, max_parts: int = 12, threshold: float = 0.04) -> list:
     """Convex decomposition by CoACD (seeded, so the result is repeatable).
 

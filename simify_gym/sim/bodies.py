@@ -16,6 +16,7 @@ from abc import ABC, abstractmethod
 import numpy as np
 
 _STRIDE = 13  # floats per dynamic body in PhysxCpuSystem.pack()
+_ZERO3 = np.zeros(3, dtype=np.float32)
 
 
 class BodyStates(ABC):
@@ -38,6 +39,18 @@ class BodyStates(ABC):
 
     def begin_episodes(self) -> None:
         """Forget everything the engine remembers from earlier episodes (a no-op by default)."""
+
+    def sleep(self, env_idx: np.ndarray) -> bool:
+        """Freeze every body of the given copies until something touches or moves them.
+
+        Returns:
+            Whether the backend supports it (the CPU does; the GPU's batched API does not, so
+            there settled copies keep simulating in lockstep).
+        """
+        return False
+
+    def sleep_bodies(self, env_idx: np.ndarray, body_idx: np.ndarray) -> None:
+        """Put single bodies ``(env_idx[i], body_idx[i])`` to sleep where supported."""
 
 
 class CpuBodies(BodyStates):
@@ -77,6 +90,10 @@ class CpuBodies(BodyStates):
         system.timestep = self.system.timestep
         scene = sapien.Scene([system])
         entities = list(old_scene.entities)
+        # A body carries its sleep state into the new system: wake all so every batch starts alike.
+        for copy in self.components:
+            for body in copy:
+                body.wake_up()
         for entity in entities:
             entity.remove_from_scene()
         for entity in entities:
@@ -95,12 +112,28 @@ class CpuBodies(BodyStates):
         return poses, data[..., 7:10], data[..., 10:13]
 
     def teleport(self, env_idx, body_idx, poses):
-        """Move bodies and zero their velocities, then wake them (sleeping bodies ignore writes)."""
+        """Move bodies and zero their velocities; they are awake afterwards.
+
+        Many bodies at once go through one ``unpack()`` of the whole system. A few go body by
+        body: ``unpack()`` rewrites every body, which wakes the sleeping ones and throws away
+        their contacts, so using it to place one object in a few copies slowed the whole batch.
+        """
         env_idx = np.asarray(env_idx, dtype=np.int64)
         if env_idx.size == 0:
             return
         body_idx = np.asarray(body_idx, dtype=np.int64)
         poses = np.asarray(poses, dtype=np.float64)
+        if env_idx.size < len(self.system.rigid_dynamic_components) // 2:
+            import sapien
+
+            world = poses[:, :3] + self.offsets[env_idx]
+            for e, b, p, q in zip(env_idx.tolist(), body_idx.tolist(), world, poses[:, 3:7]):
+                body = self.components[e][b]
+                body.entity.set_pose(sapien.Pose(p, q))
+                body.set_linear_velocity(_ZERO3)
+                body.set_angular_velocity(_ZERO3)
+                body.wake_up()
+            return
         data = self._packed()
         rows = self.rows[env_idx, body_idx]
         data[rows, 0:4] = poses[:, 3:7]
@@ -109,6 +142,18 @@ class CpuBodies(BodyStates):
         self.system.unpack(data.astype(np.float32).tobytes())
         for e, b in zip(env_idx.tolist(), body_idx.tolist()):
             self.components[e][b].wake_up()
+
+    def sleep(self, env_idx):
+        """Put the copies' bodies to sleep: PhysX then skips them until they are woken."""
+        for e in np.asarray(env_idx, dtype=np.int64).tolist():
+            for body in self.components[e]:
+                body.put_to_sleep()
+        return True
+
+    def sleep_bodies(self, env_idx, body_idx):
+        """Put single bodies to sleep (a body that is touched or teleported wakes up)."""
+        for e, b in zip(np.asarray(env_idx).tolist(), np.asarray(body_idx).tolist()):
+            self.components[e][b].put_to_sleep()
 
     def step(self, num_steps):
         """Step the shared CPU scene."""
