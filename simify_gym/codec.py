@@ -36,22 +36,43 @@ class Arrangement:
         return len(self.order)
 
 
+HEIGHT_MODES = ("absolute", "drop")
+
+
 class ArrangementCodec:
     """Maps flat actions to arrangements of one scene and back.
 
     Args:
         scene: The scene whose movable objects are arranged.
-
+        height_mode: ``"absolute"`` (the paper's: z is the height of the object's origin, in
+            the task's z bounds) or ``"drop"`` (z is a gap in ``drop_gap`` above the surface
+            under the object, resolved at placement time; see :mod:`simify_gym.heights`).
+        drop_gap: ``(low, high)`` range of the gap in drop mode (m); a fixed z uses ``low``.
     """
 
-    def __init__(self, scene: SceneSpec):
+    def __init__(
+        self,
+        scene: SceneSpec,
+        height_mode: str = "absolute",
+        drop_gap: tuple[float, float] = (0.002, 0.05),
+    ):
+        if height_mode not in HEIGHT_MODES:
+            raise ValueError(
+                f"unknown height_mode {height_mode!r}; choose one of {list(HEIGHT_MODES)}"
+            )
+        if not (0 <= drop_gap[0] < drop_gap[1]):
+            raise ValueError(f"drop_gap must satisfy 0 <= low < high, got {tuple(drop_gap)}")
         task = scene.task
+        self.height_mode = height_mode
         self.free_dofs = task.free_dofs
         self.num_objects = len(scene.movable)
         self.width = 1 + len(self.free_dofs)
         self.dim = self.num_objects * self.width
-        self.low = np.array([task.bounds[d][0] for d in self.free_dofs], dtype=np.float64)
-        self.high = np.array([task.bounds[d][1] for d in self.free_dofs], dtype=np.float64)
+        bounds = dict(task.bounds)
+        if height_mode == "drop":
+            bounds["z"] = tuple(float(v) for v in drop_gap)
+        self.low = np.array([bounds[d][0] for d in self.free_dofs], dtype=np.float64)
+        self.high = np.array([bounds[d][1] for d in self.free_dofs], dtype=np.float64)
         # Base dof values per object: task.fixed, else the object's initial pose.
         base = np.zeros((self.num_objects, len(DOFS)))
         for i, obj in enumerate(scene.movable):
@@ -59,6 +80,8 @@ class ArrangementCodec:
             base[i, 3:] = quat_to_euler(np.asarray(obj.initial_pose.q))
             for dof, value in task.fixed.items():
                 base[i, DOFS.index(dof)] = value
+            if height_mode == "drop" and "z" not in self.free_dofs:
+                base[i, 2] = drop_gap[0]
         self.base_dofs = base
         self.free_index = np.array([DOFS.index(d) for d in self.free_dofs], dtype=int)
 

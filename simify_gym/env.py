@@ -21,6 +21,7 @@ from mani_skill.envs.sapien_env import BaseEnv
 
 from simify_gym.codec import Arrangement, ArrangementCodec
 from simify_gym.geometry import quat_multiply, small_rotation_quat
+from simify_gym.heights import DropHeights
 from simify_gym.rollout import EpisodeResult, SettleConfig, run_episodes
 from simify_gym.scene_format import SceneSpec, load_scene
 from simify_gym.sim.bodies import CpuBodies, GpuBodies
@@ -56,6 +57,9 @@ class ArrangementEnv(BaseEnv):
         rotation_noise: Std of the Gaussian rotation noise per axis (rad); default from the scene.
         settle: :class:`SettleConfig` or a dict of its fields.
         num_workers: CPU only: spread the copies over this many processes (one per core).
+        height_mode: ``"absolute"`` (the paper's encoding: z is the object's height) or
+            ``"drop"`` (z is a gap above the surface under the object's footprint).
+        drop_gap: ``(low, high)`` range of that gap in drop mode (m).
         sim_freq: Physics steps per simulated second (60 Hz: measured here to settle the
             built-in scenes like 100 Hz, nearly twice as fast).
         **kwargs: Passed to ManiSkill's ``BaseEnv`` (e.g. ``sim_config``).
@@ -76,6 +80,8 @@ class ArrangementEnv(BaseEnv):
         rotation_noise: float | None = None,
         settle: SettleConfig | dict | None = None,
         num_workers: int = 1,
+        height_mode: str = "absolute",
+        drop_gap: tuple[float, float] = (0.002, 0.05),
         sim_freq: int = 60,
         **kwargs: Any,
     ):
@@ -85,7 +91,10 @@ class ArrangementEnv(BaseEnv):
             raise ValueError(f"num_workers must be a positive integer, got {num_workers!r}")
         self.scene_spec = scene if isinstance(scene, SceneSpec) else load_scene(scene)
         self.task = make_task(self.scene_spec)
-        self.codec = ArrangementCodec(self.scene_spec)
+        self.codec = ArrangementCodec(self.scene_spec, height_mode, tuple(drop_gap))
+        self.height_mode = height_mode
+        self.drop_gap = tuple(float(v) for v in drop_gap)
+        self._heights = DropHeights(self.scene_spec) if height_mode == "drop" else None
         self.layout = CopyLayout.for_scene(self.scene_spec)
         noise = self.scene_spec.placement_noise
         self.placement_noise = float(
@@ -227,7 +236,8 @@ class ArrangementEnv(BaseEnv):
         Returns:
             ``obs, reward, terminated, truncated, info``: reward ``(num_envs,)``; terminated is
             all True (every episode is one step); info holds ``task_score`` (%), ``settled``,
-            ``failed``, ``fell``, ``final_poses``, ``order`` and ``goal_poses``.
+            ``failed``, ``fell``, ``final_poses``, ``order`` and ``goal_poses`` (with noise,
+            heights resolved: what a robot would execute).
 
         Raises:
             ValueError: Wrong shape, or NaN / infinite entries.
@@ -252,7 +262,7 @@ class ArrangementEnv(BaseEnv):
             "fell": tensor(result.fell, torch.bool),
             "final_poses": tensor(result.final_poses),
             "order": tensor(arrangement.order, torch.int64),
-            "goal_poses": tensor(goals),
+            "goal_poses": tensor(result.goals),
         }
         reward = tensor(result.reward)
         terminated = torch.ones(self.num_envs, dtype=torch.bool, device=device)
@@ -306,11 +316,22 @@ class ArrangementEnv(BaseEnv):
             goals,
             self.settle,
             self.sim_freq,
+            self._heights,
         )
 
     def settle_dict(self) -> dict:
         """The settle parameters as a plain dict (for plans and workers)."""
         return asdict(self.settle)
+
+    def worker_kwargs(self) -> dict:
+        """Keyword arguments that rebuild this env's physics in another process."""
+        return {
+            "settle": self.settle_dict(),
+            "sim_freq": self.sim_freq,
+            "sim_config": self.user_sim_config,
+            "height_mode": self.height_mode,
+            "drop_gap": self.drop_gap,
+        }
 
     def close(self):
         """Stop worker processes, then close the ManiSkill env."""

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from simify_gym.heights import DropHeights
 from simify_gym.sim.bodies import BodyStates
 from simify_gym.sim.build import CopyLayout
 from simify_gym.tasks import SettledScene, Task
@@ -67,6 +68,7 @@ class EpisodeResult:
     failed: np.ndarray
     final_poses: np.ndarray
     fell: np.ndarray
+    goals: np.ndarray
     sim_steps: int
 
 
@@ -80,6 +82,7 @@ def run_episodes(
     goals: np.ndarray,
     config: SettleConfig,
     sim_freq: float,
+    heights: DropHeights | None = None,
 ) -> EpisodeResult:
     """Run one place-then-settle episode in every copy.
 
@@ -98,6 +101,8 @@ def run_episodes(
         goals: ``(N, M, 7)`` goal pose of each movable body, noise already added.
         config: Settle thresholds.
         sim_freq: Physics steps per simulated second.
+        heights: With drop heights, each goal's z is a gap above the surface under it, turned
+            into an absolute height when the object is placed.
 
     Returns:
         Rewards, flags and final poses per copy.
@@ -119,9 +124,15 @@ def run_episodes(
     placed = np.zeros(n, dtype=np.int64)  # objects placed so far
     since = np.zeros(n, dtype=np.int64)  # step of the latest placement
     steps = 0
+    goals = np.array(goals, dtype=np.float64)
+    poses = np.broadcast_to(initial, (n, b, 7))
 
     def place(envs: np.ndarray) -> None:
         which = order[envs, placed[envs]]
+        if heights is not None:
+            goals[envs, which, 2] = heights.resolve(
+                which, goals[envs, which], poses[envs], active[envs] & ~fell[envs]
+            )
         bodies.teleport(envs, which, goals[envs, which])
         active[envs, which] = True
         placed[envs] += 1
@@ -176,7 +187,7 @@ def run_episodes(
     reward = np.asarray(task.reward(SettledScene(poses=final, fell=fell)), dtype=np.float64)
     failed |= ~np.isfinite(reward)
     reward = np.where(failed, task.min_reward, reward)
-    return EpisodeResult(reward, settled & ~failed, failed, final, fell, steps)
+    return EpisodeResult(reward, settled & ~failed, failed, final, fell, goals, steps)
 
 
 def _clear(bodies: BodyStates, envs: np.ndarray, initial: np.ndarray, b: int) -> None:

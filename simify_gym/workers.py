@@ -1,8 +1,9 @@
 """Spread a CPU env's copies over worker processes, one per core.
 
-The parent draws the placement noise and decodes the actions, so a rollout's result does not
-depend on how the batch was split; each worker owns an ``ArrangementEnv`` with its share of the
-copies and runs :meth:`ArrangementEnv.run_local` on it.
+The parent decodes the actions and draws the placement noise, so the noise of a rollout does
+not depend on how the batch was split; each worker owns an ``ArrangementEnv`` with its share of
+the copies and runs :meth:`ArrangementEnv.run_local` on it. The physics itself is equal across
+splits statistically, not bit for bit: a copy's float32 world coordinates depend on its slot.
 """
 
 from __future__ import annotations
@@ -23,9 +24,7 @@ def split_sizes(total: int, parts: int) -> list[int]:
     return [base + (1 if i < extra else 0) for i in range(parts)]
 
 
-def _worker_main(
-    conn, scene_root: str, num_envs: int, settle: dict, sim_freq: int, sim_config: dict
-) -> None:
+def _worker_main(conn, scene_root: str, num_envs: int, kwargs: dict) -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     try:
         import torch
@@ -33,14 +32,7 @@ def _worker_main(
         torch.set_num_threads(1)
         from simify_gym.env import ArrangementEnv
 
-        env = ArrangementEnv(
-            scene_root,
-            num_envs=num_envs,
-            sim_backend="cpu",
-            settle=settle,
-            sim_freq=sim_freq,
-            sim_config=sim_config,
-        )
+        env = ArrangementEnv(scene_root, num_envs=num_envs, sim_backend="cpu", **kwargs)
         conn.send(("ready", None))
     except Exception:
         conn.send(("error", traceback.format_exc()))
@@ -75,14 +67,7 @@ class WorkerPool:
             parent, child = ctx.Pipe()
             proc = ctx.Process(
                 target=_worker_main,
-                args=(
-                    child,
-                    str(env.scene_spec.root),
-                    size,
-                    env.settle_dict(),
-                    env.sim_freq,
-                    env.user_sim_config,
-                ),
+                args=(child, str(env.scene_spec.root), size, env.worker_kwargs()),
                 daemon=True,
             )
             proc.start()
@@ -111,6 +96,7 @@ class WorkerPool:
             failed=np.concatenate([p.failed for p in parts]),
             final_poses=np.concatenate([p.final_poses for p in parts]),
             fell=np.concatenate([p.fell for p in parts]),
+            goals=np.concatenate([p.goals for p in parts]),
             sim_steps=max(p.sim_steps for p in parts),
         )
 

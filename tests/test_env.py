@@ -312,3 +312,49 @@ def test_workers_spread_copies(tower):
     assert reward.shape == (6,)
     np.testing.assert_allclose(reward.numpy(), TOWER_HEIGHT, atol=0.004)
     env.close()
+
+
+# ---------------------------------------------------------------- drop heights
+
+
+def test_drop_mode_builds_the_tower_from_gaps_alone(tower):
+    """With drop heights a z of "2 mm above whatever is below" stacks the objects."""
+    env = exact("Simify-Stacking", 2, height_mode="drop")
+    env.reset(seed=0)
+    arrangement = tower(2)
+    poses = np.array(arrangement.poses)
+    poses[..., 2] = 0.002  # the gap, not a height
+    _, reward, _, _, info = env.step(env.encode(Arrangement(arrangement.order, poses)))
+    np.testing.assert_allclose(reward.numpy(), TOWER_HEIGHT, atol=0.004)
+    # The resolved goals are absolute heights: tape, box, bottle bottoms 2 mm above their support.
+    goals = info["goal_poses"].numpy()[0]
+    np.testing.assert_allclose(
+        goals[:, 2], [0.05 + 0.045 + 0.002, 0.14 + 0.11 + 0.002, 0.027], atol=0.003
+    )
+    env.close()
+
+
+def test_drop_mode_finds_static_supports():
+    """A can dropped over the book pile lands on the pile, not inside it."""
+    env = exact("Simify-Dominoes", 1, height_mode="drop")
+    env.reset(seed=0)
+    poses = [[0.0, 0.0, 0.002, *UP], [0.6, 0.3, 0.002, *SIDE_X]]
+    _, _, _, _, info = env.step(env.encode(tile([0, 1], poses, 1)))
+    bottle_z = info["goal_poses"].numpy()[0, 0, 2]
+    np.testing.assert_allclose(
+        bottle_z, 0.10 + 0.14 + 0.002, atol=0.003
+    )  # on top of the 10 cm pile
+    env.close()
+
+
+def test_drop_mode_encodes_gaps_in_its_own_range():
+    env = make("Simify-Stacking", num_envs=1, height_mode="drop", drop_gap=(0.0, 0.1)).unwrapped
+    low = env.decode(-np.ones(env.codec.dim))
+    high = env.decode(np.ones(env.codec.dim))
+    np.testing.assert_allclose(low.poses[0, :, 2], 0.0)
+    np.testing.assert_allclose(high.poses[0, :, 2], 0.1)
+    with pytest.raises(ValueError, match="height_mode"):
+        make("Simify-Stacking", height_mode="float")
+    with pytest.raises(ValueError, match="drop_gap"):
+        make("Simify-Stacking", height_mode="drop", drop_gap=(0.1, 0.0))
+    env.close()
