@@ -57,6 +57,9 @@ class ArrangementEnv(BaseEnv):
         rotation_noise: Std of the Gaussian rotation noise per axis (rad); default from the scene.
         settle: :class:`SettleConfig` or a dict of its fields.
         num_workers: CPU only: spread the copies over this many processes (one per core).
+        max_copies: Simulate at most this many copies at once per process (per worker with
+            ``num_workers``); a larger batch refills copies as their episodes finish. Measured
+            here, a CPU scene is fastest per rollout with 64-256 copies.
         height_mode: ``"absolute"`` (the paper's encoding: z is the object's height) or
             ``"drop"`` (z is a gap above the surface under the object's footprint).
         drop_gap: ``(low, high)`` range of that gap in drop mode (m).
@@ -80,6 +83,7 @@ class ArrangementEnv(BaseEnv):
         rotation_noise: float | None = None,
         settle: SettleConfig | dict | None = None,
         num_workers: int = 1,
+        max_copies: int = 256,
         height_mode: str = "absolute",
         drop_gap: tuple[float, float] = (0.002, 0.05),
         sim_freq: int = 60,
@@ -111,8 +115,13 @@ class ArrangementEnv(BaseEnv):
         self.backend_name = resolve_backend(sim_backend)
         if self.backend_name == "gpu" and num_workers > 1:
             raise ValueError("num_workers > 1 is for the CPU backend only")
+        if int(max_copies) != max_copies or max_copies < 1:
+            raise ValueError(f"max_copies must be a positive integer, got {max_copies!r}")
         self.batch_size = int(num_envs)
         self.num_workers = int(num_workers)
+        self.max_copies = int(max_copies)
+        # Simulated copies: more rollouts than copies are run by refilling finished copies.
+        self.num_copies = min(self.batch_size, self.max_copies)
         self._num_dynamic = len(self.scene_spec.dynamic)
         self._num_movable = len(self.scene_spec.movable)
         self._initial = self.layout.parking.copy()
@@ -126,7 +135,7 @@ class ArrangementEnv(BaseEnv):
         self._ready = False
         gpu = self.backend_name == "gpu"
         # On the CPU ManiSkill has one sub-scene: the copies live inside it (or in workers).
-        self._local_copies = self.batch_size if self.num_workers == 1 else 1
+        self._local_copies = self.num_copies if self.num_workers == 1 else 1
         self.user_sim_config = dict(kwargs.pop("sim_config", {}))
         sim_config = {
             "sim_freq": sim_freq,
@@ -142,7 +151,7 @@ class ArrangementEnv(BaseEnv):
             else:
                 sim_config[key] = value
         super().__init__(
-            num_envs=self.batch_size if gpu else 1,
+            num_envs=self.num_copies if gpu else 1,
             robot_uids="none",
             sim_backend="physx_cuda" if gpu else "physx_cpu",
             render_backend="none",
@@ -330,6 +339,7 @@ class ArrangementEnv(BaseEnv):
             "sim_freq": self.sim_freq,
             "sim_config": self.user_sim_config,
             "height_mode": self.height_mode,
+            "max_copies": self.max_copies,
             "drop_gap": self.drop_gap,
         }
 

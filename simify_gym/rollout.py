@@ -84,105 +84,134 @@ def run_episodes(
     sim_freq: float,
     heights: DropHeights | None = None,
 ) -> EpisodeResult:
-    """Run one place-then-settle episode in every copy.
+    """Run E place-then-settle episodes on C simulated copies (E may exceed C).
 
     Each copy keeps its own schedule, as a single env would: it places its next object as soon
-    as the previous placement has settled (or timed out), and its final poses are taken the
-    moment its last placement settles. Copies never wait for each other, so a batch costs about
-    its slowest episode, not the sum of the slowest settle of every placement.
+    as the previous placement has settled (or timed out), and an episode's final poses are taken
+    the moment its last placement settles. A copy whose episode is over starts the next waiting
+    episode at once ("refilling"); idle copies sleep. Copies never wait for each other, so the
+    cost is the sum of the episodes' own lengths, plus one episode's tail at the very end.
 
     Args:
-        bodies: Batched body states of N copies of B bodies (movable ones first).
+        bodies: Batched body states of C copies of B bodies (movable ones first).
         layout: Parking poses and table limits of a copy.
         initial: ``(B, 7)`` start pose of every dynamic body (parking pose for movable ones).
         movable: Number M of movable bodies (the first M of B).
         task: The reward.
-        order: ``(N, M)`` placement order.
-        goals: ``(N, M, 7)`` goal pose of each movable body, noise already added.
+        order: ``(E, M)`` placement order of each episode.
+        goals: ``(E, M, 7)`` goal pose of each movable body, noise already added.
         config: Settle thresholds.
         sim_freq: Physics steps per simulated second.
         heights: With drop heights, each goal's z is a gap above the surface under it, turned
             into an absolute height when the object is placed.
 
     Returns:
-        Rewards, flags and final poses per copy.
+        Rewards, flags and final poses per episode.
     """
-    n, b = bodies.num_envs, bodies.num_bodies
+    c, b = bodies.num_envs, bodies.num_bodies
+    e = len(order)
     check_every, min_steps, max_steps = config.steps(sim_freq)
-    bodies.begin_episodes()
-    bodies.teleport(np.repeat(np.arange(n), b), np.tile(np.arange(b), n), np.tile(initial, (n, 1)))
-    # Parked bodies rest where they are put; asleep they cost nothing until placed.
-    bodies.sleep_bodies(np.repeat(np.arange(n), movable), np.tile(np.arange(movable), n))
-
-    active = np.zeros((n, b), dtype=bool)
-    active[:, movable:] = True  # targets stand from the start
-    fell = np.zeros((n, b), dtype=bool)
-    final = np.zeros((n, b, 7))
-    failed = np.zeros(n, dtype=bool)
-    done = np.zeros(n, dtype=bool)
-    settled = np.ones(n, dtype=bool)
-    placed = np.zeros(n, dtype=np.int64)  # objects placed so far
-    since = np.zeros(n, dtype=np.int64)  # step of the latest placement
-    steps = 0
     goals = np.array(goals, dtype=np.float64)
-    poses = np.broadcast_to(initial, (n, b, 7))
+    bodies.begin_episodes()
 
-    def place(envs: np.ndarray) -> None:
-        which = order[envs, placed[envs]]
+    # Per episode: results.
+    final = np.zeros((e, b, 7))
+    fell = np.zeros((e, b), dtype=bool)
+    failed = np.zeros(e, dtype=bool)
+    settled = np.ones(e, dtype=bool)
+    # Per copy: the running episode (-1: idle) and where it stands.
+    episode = np.full(c, -1, dtype=np.int64)
+    active = np.zeros((c, b), dtype=bool)  # placed or standing, not fallen
+    placed = np.zeros(c, dtype=np.int64)
+    since = np.zeros(c, dtype=np.int64)
+    poses = np.broadcast_to(initial, (c, b, 7))
+    steps = 0
+    waiting = 0  # next episode to start
+
+    def place(copies: np.ndarray) -> None:
+        eps = episode[copies]
+        which = order[eps, placed[copies]]
         if heights is not None:
-            goals[envs, which, 2] = heights.resolve(
-                which, goals[envs, which], poses[envs], active[envs] & ~fell[envs]
+            goals[eps, which, 2] = heights.resolve(
+                which, goals[eps, which], poses[copies], active[copies]
             )
-        bodies.teleport(envs, which, goals[envs, which])
-        active[envs, which] = True
-        placed[envs] += 1
-        since[envs] = steps
+        bodies.teleport(copies, which, goals[eps, which])
+        active[copies, which] = True
+        placed[copies] += 1
+        since[copies] = steps
 
-    place(np.arange(n))
-    while not done.all():
+    def start(copies: np.ndarray) -> None:
+        nonlocal waiting
+        copies = copies[: max(0, e - waiting)]
+        if copies.size == 0:
+            return
+        episode[copies] = np.arange(waiting, waiting + copies.size)
+        waiting += copies.size
+        reset = np.repeat(copies, b), np.tile(np.arange(b), copies.size)
+        bodies.teleport(*reset, np.tile(initial, (copies.size, 1)))
+        # Parked bodies rest where they are put; asleep they cost nothing until placed.
+        bodies.sleep_bodies(np.repeat(copies, movable), np.tile(np.arange(movable), copies.size))
+        active[copies] = False
+        active[copies, movable:] = True  # targets stand from the start
+        placed[copies] = 0
+        place(copies)
+
+    def finish(copies: np.ndarray) -> None:
+        episode[copies] = -1
+        active[copies] = False
+        bodies.sleep(copies)
+        start(copies)
+
+    start(np.arange(c))
+    while (episode >= 0).any():
         bodies.step(check_every)
         steps += check_every
         poses, lin, ang = bodies.read()
+        busy = episode >= 0
         lin_speed = np.linalg.norm(lin, axis=-1)
         ang_speed = np.linalg.norm(ang, axis=-1)
         finite = np.isfinite(poses).all(-1) & np.isfinite(lin_speed) & np.isfinite(ang_speed)
         blown = active & (
             ~finite | (lin_speed > config.blowup_lin_vel) | (ang_speed > config.blowup_ang_vel)
         )
-        newly_failed = blown.any(-1) & ~done
-        if newly_failed.any():
-            envs = np.flatnonzero(newly_failed)
-            failed[envs] = done[envs] = True
-            active[envs] = False
-            final[envs] = initial
-            _clear(bodies, envs, initial, b)
-            bodies.sleep(envs)
+        broken = blown.any(-1) & busy
+        if broken.any():
+            # Stop the wild bodies now; the copy takes its next episode at the end of this round.
+            failed[episode[broken]] = True
+            final[episode[broken]] = initial
+            active[broken] = False
+            _clear(bodies, np.flatnonzero(broken), initial, b)
         radius = np.linalg.norm(poses[..., :2], axis=-1)
         gone = active & ((poses[..., 2] < layout.fall_z) | (radius > layout.radius))
         if gone.any():
             # Freeze fallen bodies: remember where they fell, park them out of the way.
-            env_g, body_g = np.nonzero(gone)
-            fell[env_g, body_g] = True
-            final[env_g, body_g] = poses[env_g, body_g]
-            active[env_g, body_g] = False
-            bodies.teleport(env_g, body_g, layout.parking[body_g])
-            bodies.sleep_bodies(env_g, body_g)
+            copy_g, body_g = np.nonzero(gone)
+            fell[episode[copy_g], body_g] = True
+            final[episode[copy_g], body_g] = poses[copy_g, body_g]
+            active[copy_g, body_g] = False
+            bodies.teleport(copy_g, body_g, layout.parking[body_g])
+            bodies.sleep_bodies(copy_g, body_g)
         moving = (active & ((lin_speed > config.lin_vel) | (ang_speed > config.ang_vel))).any(-1)
         waited = steps - since
-        ready = ~done & (waited >= min_steps) & (~moving | (waited >= max_steps))
+        ready = busy & ~broken & (waited >= min_steps) & (~moving | (waited >= max_steps))
         if not ready.any():
+            if broken.any():
+                finish(np.flatnonzero(broken))
             continue
-        settled[ready & moving] = False  # timed out before coming to rest
-        more = ready & (placed < movable)
-        if more.any():
-            place(np.flatnonzero(more))
-        finished = np.flatnonzero(ready & (placed >= movable) & ~more)
-        if finished.size:
-            # The episode ends here for these copies: take their poses now and freeze them.
-            keep = active[finished]
-            final[finished] = np.where(keep[..., None], poses[finished], final[finished])
-            done[finished] = True
-            bodies.sleep(finished)
+        settled[episode[ready & moving]] = False  # timed out before coming to rest
+        last = ready & (placed >= movable)
+        done = np.flatnonzero(last)
+        if done.size:
+            # The episode ends here: take its poses now (fallen bodies keep where they fell).
+            eps = episode[done]
+            keep = active[done]
+            final[eps] = np.where(keep[..., None], poses[done], final[eps])
+        more = np.flatnonzero(ready & ~last)
+        if more.size:
+            place(more)
+        over = np.flatnonzero(last | broken)
+        if over.size:
+            finish(over)
 
     reward = np.asarray(task.reward(SettledScene(poses=final, fell=fell)), dtype=np.float64)
     failed |= ~np.isfinite(reward)

@@ -358,3 +358,22 @@ def test_drop_mode_encodes_gaps_in_its_own_range():
     with pytest.raises(ValueError, match="drop_gap"):
         make("Simify-Stacking", height_mode="drop", drop_gap=(0.1, 0.0))
     env.close()
+
+
+def test_refilling_runs_more_rollouts_than_copies(tower):
+    """40 rollouts on 16 copies: finished copies take the next episode; nothing is lost."""
+    env = exact("Simify-Stacking", 40, max_copies=16)
+    assert env.num_copies == 16 and env.num_envs == 40
+    env.reset(seed=0)
+    arrangement = tower(40)
+    poses = np.array(arrangement.poses)
+    poses[::2, 1] = [0.0, 0.0, 0.14 + 0.035 + 0.003, *SIDE_X]  # every other bottle lies down
+    _, reward, _, _, info = env.step(env.encode(Arrangement(arrangement.order, poses)))
+    assert reward.shape == (40,)
+    np.testing.assert_allclose(reward[1::2].numpy(), TOWER_HEIGHT, atol=0.004)
+    np.testing.assert_allclose(reward[::2].numpy(), 0.14 + 0.07, atol=0.006)
+    goals = info["goal_poses"].numpy()
+    np.testing.assert_allclose(goals[::2, 1, 2], 0.14 + 0.035 + 0.003, atol=1e-6)
+    with pytest.raises(ValueError, match="max_copies"):
+        make("Simify-Stacking", max_copies=0)
+    env.close()
