@@ -6,8 +6,10 @@ measures:
 
   (a) loop   a Python loop over a ``num_envs=1`` env, one episode per ``step``;
   (b) batch  one process with N copies, for each N in ``--sizes`` (default 16 64 256 1024);
-  (c) cores  ``num_workers=os.cpu_count()`` processes, each with the best N of (b) for that task
-             and action kind (``--worker-n`` to fix it), i.e. ``N = n * workers`` copies in all;
+  (b') refill one process, ``--rollouts`` rollouts per step (default 1024) on ``--copies``
+             copies (default 128): finished copies take the next episode;
+  (c) cores  ``num_workers=os.cpu_count()`` processes, the same rollouts per step, each worker
+             with ``--copies`` copies; (c)/(b') is the gain from the cores alone;
   (d) gpu    ``sim_backend="gpu"`` with 1024 copies, when ``torch.cuda.is_available()``.
 
 Every env is warmed up with one ``step`` before it is timed (the first step pays setup costs);
@@ -48,7 +50,8 @@ TASKS = {
 ACTION_KINDS = ("random", "plausible")
 DEFAULT_SIZES = (16, 64, 256, 1024)
 QUICK_SIZES = (16, 64, 256)
-FALLBACK_WORKER_N = 256
+REFILL_ROLLOUTS = 1024
+REFILL_COPIES = 128
 GPU_NUM_ENVS = 1024
 PLACEMENT_NOISE = 0.01
 TARGETS = {"batch_over_loop": 2.5, "cores_over_batch": 1.8, "stacking_plausible_cores": 800.0}
@@ -178,6 +181,7 @@ class Bench:
         num_envs: int,
         num_workers: int = 1,
         backend: str = "cpu",
+        max_copies: int | None = None,
         placement_noise: float = PLACEMENT_NOISE,
         rotation_noise: float | None = None,
         seed: int = 0,
@@ -198,6 +202,7 @@ class Bench:
             sim_backend=backend,
             placement_noise=placement_noise,
             num_workers=num_workers,
+            max_copies=max_copies or num_envs,
             **kwargs,
         )
         try:
@@ -275,16 +280,31 @@ class Bench:
 
 
 def run_config(
-    task: str, mode: str, num_envs: int, workers: int, kinds, args, backend: str = "cpu"
+    task: str,
+    mode: str,
+    num_envs: int,
+    workers: int,
+    kinds,
+    args,
+    backend: str = "cpu",
+    copies: int | None = None,
 ) -> list[dict]:
     """Build one env, warm it up once, time each action kind on it; rows for the table."""
-    label = f"{task} {mode} N={num_envs} workers={workers} {backend}"
+    copies = copies or num_envs
+    label = f"{task} {mode} N={num_envs} copies={copies} workers={workers} {backend}"
     log(f"[{time.perf_counter() - T0:7.1f}s] {label}: building")
     rows = []
-    base = {"task": task, "mode": mode, "N": num_envs, "workers": workers, "backend": backend}
+    base = {
+        "task": task,
+        "mode": mode,
+        "N": num_envs,
+        "copies": copies,
+        "workers": workers,
+        "backend": backend,
+    }
     bench = None
     try:
-        bench = Bench(task, num_envs, workers, backend, seed=args.seed)
+        bench = Bench(task, num_envs, workers, backend, max_copies=copies, seed=args.seed)
         # Setup costs do not depend on the actions: warm up with the cheaper plausible ones.
         warm = bench.warm_up("plausible" if "plausible" in kinds else kinds[0])
     except Exception:
@@ -353,8 +373,9 @@ def fmt(value, spec: str = ".1f") -> str:
 
 def markdown_table(rows) -> str:
     lines = [
-        "| task | actions | mode | N | workers | rollouts/s | sim steps/rollout | score % |",
-        "|---|---|---|---:|---:|---:|---:|---:|",
+        "| task | actions | mode | rollouts/step | copies/process | workers | rollouts/s"
+        " | sim steps/step | score % |",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         if "error" in r:
@@ -365,8 +386,8 @@ def markdown_table(rows) -> str:
             score = fmt(r["mean_task_score"])
         mode = r["mode"] if r["backend"] == "cpu" else f"{r['mode']} ({r['backend']})"
         lines.append(
-            f"| {r['task']} | {r['actions']} | {mode} | {r['N']} | {r['workers']} | {value}"
-            f" | {steps} | {score} |"
+            f"| {r['task']} | {r['actions']} | {mode} | {r['N']} | {r.get('copies', r['N'])}"
+            f" | {r['workers']} | {value} | {steps} | {score} |"
         )
     return "\n".join(lines)
 
@@ -377,9 +398,11 @@ def ratios(rows, tasks) -> list[dict]:
         for kind in ACTION_KINDS:
             loop = rps(rows, task=task, actions=kind, mode="loop")
             best = best_batch(rows, task, kind)
+            refill = rps(rows, task=task, actions=kind, mode="refill")
             cores = rps(rows, task=task, actions=kind, mode="cores")
             b_over_a = best[1] / loop if best and loop else None
-            c_over_b = cores / best[1] if best and cores else None
+            # Like for like: the same rollouts per step and copies per process, more cores.
+            c_over_b = cores / refill if refill and cores else None
             out.append(
                 {
                     "task": task,
@@ -387,6 +410,7 @@ def ratios(rows, tasks) -> list[dict]:
                     "loop": loop,
                     "best_batch_N": best[0] if best else None,
                     "best_batch": best[1] if best else None,
+                    "refill": refill,
                     "cores": cores,
                     "batch_over_loop": b_over_a,
                     "cores_over_batch": c_over_b,
@@ -425,13 +449,14 @@ def target_checks(ratio_rows) -> list[dict]:
 
 def ratio_table(ratio_rows) -> str:
     lines = [
-        "| task | actions | loop (a) | best batch (b) | N | all cores (c) | (b)/(a) | (c)/(b) |",
-        "|---|---|---:|---:|---:|---:|---:|---:|",
+        "| task | actions | loop (a) | best batch (b) | N | refill (b') | all cores (c)"
+        " | (b)/(a) | (c)/(b') |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in ratio_rows:
         lines.append(
             f"| {r['task']} | {r['actions']} | {fmt(r['loop'])} | {fmt(r['best_batch'])}"
-            f" | {fmt(r['best_batch_N'], 'd')} | {fmt(r['cores'])}"
+            f" | {fmt(r['best_batch_N'], 'd')} | {fmt(r['refill'])} | {fmt(r['cores'])}"
             f" | {fmt(r['batch_over_loop'], '.2f')} | {fmt(r['cores_over_batch'], '.2f')} |"
         )
     return "\n".join(lines)
@@ -475,11 +500,16 @@ def parse_args(argv=None) -> argparse.Namespace:
         help="processes for the all-cores mode (default: os.cpu_count())",
     )
     parser.add_argument(
-        "--worker-n",
+        "--rollouts",
         type=int,
-        default=None,
-        help="copies per worker in the all-cores mode (default: best N of the"
-        " batch mode, else 256)",
+        default=REFILL_ROLLOUTS,
+        help="rollouts per step in the refill and all-cores modes (default 1024)",
+    )
+    parser.add_argument(
+        "--copies",
+        type=int,
+        default=REFILL_COPIES,
+        help="simulated copies per process in the refill and all-cores modes (default 128)",
     )
     parser.add_argument(
         "--min-time", type=float, default=3.0, help="time each row for at least this many seconds"
@@ -493,8 +523,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         args.tasks = ["stacking"] if args.quick else list(TASKS)
     if args.sizes is None:
         args.sizes = list(QUICK_SIZES if args.quick else DEFAULT_SIZES)
-    if any(n < 1 for n in args.sizes) or args.workers < 1:
-        parser.error("--sizes and --workers must be positive")
+    if any(n < 1 for n in args.sizes) or min(args.workers, args.rollouts, args.copies) < 1:
+        parser.error("--sizes, --workers, --rollouts and --copies must be positive")
     return args
 
 
@@ -527,17 +557,14 @@ def main(argv=None) -> int:
         # (b) one process, N copies.
         for n in args.sizes:
             rows += run_config(task, "batch", n, 1, ACTION_KINDS, args)
-        # (c) all cores: the best N of (b) per worker (per action kind), times the workers.
+        # (b') one process, more rollouts than copies; (c) the same on all cores.
+        rows += run_config(task, "refill", args.rollouts, 1, ACTION_KINDS, args, copies=args.copies)
         if args.workers < 2:
             skipped.append(f"{task} cores: only {args.workers} worker(s)")
         else:
-            per_worker: dict[int, list[str]] = {}
-            for kind in ACTION_KINDS:
-                best = best_batch(rows, task, kind)
-                n = args.worker_n or (best[0] if best else FALLBACK_WORKER_N)
-                per_worker.setdefault(n, []).append(kind)
-            for n, kinds in sorted(per_worker.items()):
-                rows += run_config(task, "cores", n * args.workers, args.workers, kinds, args)
+            rows += run_config(
+                task, "cores", args.rollouts, args.workers, ACTION_KINDS, args, copies=args.copies
+            )
         # (d) the GPU.
         if args.no_gpu:
             skipped.append(f"{task} gpu: --no-gpu")
@@ -546,7 +573,7 @@ def main(argv=None) -> int:
         else:
             rows += run_config(task, "gpu", GPU_NUM_ENVS, 1, ACTION_KINDS, args, backend="gpu")
 
-    order = {"loop": 0, "batch": 1, "cores": 2, "gpu": 3}
+    order = {"loop": 0, "batch": 1, "refill": 2, "cores": 3, "gpu": 4}
     rows.sort(
         key=lambda r: (
             args.tasks.index(r["task"]),
@@ -568,10 +595,10 @@ def main(argv=None) -> int:
     )
     print(markdown_table(rows))
     print(
-        "\nsim steps/rollout: physics steps per rollout; a batch runs until its slowest copy"
-        " has settled. score %: mean task score.\n"
+        "\nsim steps/step: physics steps per env step (a batch runs until its last episode"
+        " is over); score %: mean task score.\n"
     )
-    print("## Ratios (best N of (b); (c) uses that N per worker)\n")
+    print("## Ratios ((b) = best N copies; (c)/(b') = all cores over one process, same load)\n")
     print(ratio_table(ratio_rows))
     print("\n## Targets\n")
     print(target_lines(checks))

@@ -83,7 +83,7 @@ class ArrangementEnv(BaseEnv):
         rotation_noise: float | None = None,
         settle: SettleConfig | dict | None = None,
         num_workers: int = 1,
-        max_copies: int = 256,
+        max_copies: int = 128,
         height_mode: str = "absolute",
         drop_gap: tuple[float, float] = (0.002, 0.05),
         sim_freq: int = 60,
