@@ -278,6 +278,14 @@ class ArrangementEnv(BaseEnv):
         truncated = torch.zeros(self.num_envs, dtype=torch.bool, device=device)
         return self.get_obs(), reward, terminated, truncated, info
 
+    @property
+    def order_key_indices(self) -> np.ndarray:
+        """Positions of the order keys in an action, one per movable object.
+
+        Optimizers that mutate orders use them; the other genes are the objects' free dofs.
+        """
+        return np.arange(self.codec.num_objects) * self.codec.width
+
     def decode(self, action) -> Arrangement:
         """Flat actions to an :class:`Arrangement` (order and goal poses, no noise)."""
         if isinstance(action, torch.Tensor):
