@@ -1,0 +1,418 @@
+"""The ``simify-plan/1`` file: an optimised arrangement, ready for a robot or a replay.
+
+``plan.json`` names the scene (env id or path, and the SHA-256 of its ``scene.json``), the
+movable objects in placement order with their absolute goal poses, the expected reward and
+task score over the validation rollouts, the placement noise, the optimizer with its settings
+and budget, the seed and the timings. :func:`make_plan` builds one from an env and an action,
+:func:`write_plan` validates and writes it atomically, :func:`load_plan` reads and validates it,
+:func:`check_plan_scene` refuses a plan made for another scene and :func:`plan_to_action`
+turns it back into an action.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from datetime import datetime, timezone
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import numpy as np
+
+from simify_gym.codec import Arrangement
+from simify_gym.geometry import quat_angle
+from simify_gym.scene_format import SceneSpec
+
+FORMAT = "simify-plan/1"
+_UNNAMED = "<plan>"  # the "file" of a plan that only lives in memory
+_POSITION_TOL = 1e-5  # m: a replayed goal must land this close to the plan's
+_ANGLE_TOL = 1e-4  # rad
+
+
+class PlanError(ValueError):
+    """A plan that cannot be used.
+
+    The message names the file, the field (a JSON path such as ``objects[1].goal_pose.q``)
+    and the reason, like :class:`simify_gym.errors.SceneError`.
+
+    Attributes:
+        file: The plan file (``"<plan>"`` for a plan not read from or written to a file).
+        field: The JSON path of the offending field, or ``"-"`` for the plan as a whole.
+        reason: What is wrong.
+
+    """
+
+    def __init__(self, file: object, field: str, reason: str):
+        self.file = str(file)
+        self.field = field or "-"
+        self.reason = reason
+        super().__init__(f"{self.file}: {self.field}: {reason}")
+
+
+def schema() -> dict[str, Any]:
+    """The JSON Schema of plan.json (shipped inside the package)."""
+    text = resources.files("simify_gym").joinpath("schema/plan.schema.json").read_text()
+    return json.loads(text)
+
+
+# ---------------------------------------------------------------------------- making
+def make_plan(
+    env: Any,
+    action: Any,
+    *,
+    env_id: str | None,
+    scene_path: str | os.PathLike | None,
+    reward_mean: float,
+    reward_std: float,
+    task_score_mean: float,
+    task_score_std: float,
+    rollouts: int,
+    optimizer: dict[str, Any],
+    validation: dict[str, Any] | None,
+    seed: int | None,
+    timings: dict[str, float],
+    goal_poses: Any = None,
+    notes: str | None = None,
+) -> dict[str, Any]:
+    """Build a plan from one action of an :class:`~simify_gym.env.ArrangementEnv`.
+
+    Args:
+        env: The (unwrapped) env the action belongs to.
+        action: One arrangement, ``(dim,)`` or ``(1, dim)``.
+        env_id: Gymnasium id the plan was optimised with, or None.
+        scene_path: Scene directory as the user gave it (kept as given), or None.
+        reward_mean: Mean reward over the validation rollouts.
+        reward_std: Standard deviation of that reward.
+        task_score_mean: Mean task score (%) over the validation rollouts.
+        task_score_std: Standard deviation of that task score.
+        rollouts: Number of rollouts behind the expected values.
+        optimizer: ``{"name", "settings", "generations", "popsize", "rollouts"}``.
+        validation: ``{"candidates", "repeats"}``, or None when no validation was done.
+        seed: The run's seed, or None.
+        timings: ``{"optimize_s", "validate_s", "total_s"}`` in seconds.
+        goal_poses: ``(M, 7)`` resolved goal poses of the movable objects (scene-file order),
+            e.g. ``info["goal_poses"][n]`` of a step. Required when ``env.height_mode`` is
+            ``"drop"``: the action's z is then a gap, and the plan takes each object's absolute
+            z from here (x, y and orientation still come from the action). Ignored otherwise.
+        notes: Optional free text.
+
+    Returns:
+        The plan as a JSON-ready dict (validated).
+
+    Raises:
+        ValueError: The action is not a single arrangement, or ``goal_poses`` is missing or
+            has the wrong shape in drop mode.
+        PlanError: The assembled plan violates the schema (e.g. a bad ``optimizer`` dict).
+
+    """
+    arrangement = env.decode(action)
+    if len(arrangement) != 1:
+        raise ValueError(f"make_plan needs one arrangement, got a batch of {len(arrangement)}")
+    order = np.asarray(arrangement.order[0], dtype=int)
+    poses = np.array(arrangement.poses[0], dtype=np.float64)
+    movable = env.scene_spec.movable
+    if env.height_mode == "drop":
+        if goal_poses is None:
+            raise ValueError(
+                "height_mode 'drop': the action's z is a gap, not a height; pass the resolved "
+                "goal_poses (M, 7) of the movable objects"
+            )
+        goals = _as_numpy(goal_poses).astype(np.float64)
+        if goals.shape != (len(movable), 7):
+            raise ValueError(f"goal_poses has shape {goals.shape}, expected ({len(movable)}, 7)")
+        poses[:, 2] = goals[:, 2]
+    spec: SceneSpec = env.scene_spec
+    plan: dict[str, Any] = {
+        "format": FORMAT,
+        "scene": {
+            "env_id": env_id,
+            "path": None if scene_path is None else os.fspath(scene_path),
+            "name": spec.name,
+            "sha256": spec.sha256,
+        },
+        "objects": [
+            {"name": movable[i].name, "goal_pose": _pose_dict(poses[i])} for i in order.tolist()
+        ],
+        "order": [movable[i].name for i in order.tolist()],
+        "expected": {
+            "reward_mean": float(reward_mean),
+            "reward_std": float(reward_std),
+            "task_score_mean": float(task_score_mean),
+            "task_score_std": float(task_score_std),
+            "rollouts": int(rollouts),
+        },
+        "placement_noise": {
+            "position_std": float(env.placement_noise),
+            "rotation_std": float(env.rotation_noise),
+        },
+        "optimizer": _plain(optimizer),
+        "validation": _plain(validation),
+        "seed": None if seed is None else int(seed),
+        "timings": {k: float(v) for k, v in timings.items()},
+        "height_mode": env.height_mode,
+        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    }
+    if notes is not None:
+        plan["notes"] = str(notes)
+    validate_plan(plan)
+    return plan
+
+
+def _pose_dict(pose: np.ndarray) -> dict[str, list[float]]:
+    q = pose[3:] / np.linalg.norm(pose[3:])
+    return {"p": [float(v) for v in pose[:3]], "q": [float(v) for v in q]}
+
+
+def _as_numpy(x: Any) -> np.ndarray:
+    if hasattr(x, "detach"):  # a torch tensor, possibly on a GPU
+        x = x.detach().cpu().numpy()
+    return np.asarray(x)
+
+
+def _plain(value: Any) -> Any:
+    """Numpy scalars and arrays (nested in dicts and lists) to plain Python values."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
+# ---------------------------------------------------------------------------- checking
+def validate_plan(plan: Any, plan_file: str | os.PathLike = _UNNAMED) -> None:
+    """Check a plan against the schema and for consistency.
+
+    Beyond the schema: every number is finite, ``order`` lists the names of ``objects`` in
+    the same order, object names are unique and every goal quaternion has unit length.
+
+    Args:
+        plan: The plan (as loaded from JSON).
+        plan_file: Named in errors.
+
+    Raises:
+        PlanError: The first problem found, naming file, field and reason.
+
+    """
+    _check_finite(plan, plan_file)
+    validator = jsonschema.Draft202012Validator(schema())
+    errors = list(validator.iter_errors(plan))
+    if errors:
+        best = jsonschema.exceptions.best_match(errors)
+        raise PlanError(plan_file, _json_path(best.absolute_path), best.message)
+    names = [o["name"] for o in plan["objects"]]
+    seen: dict[str, int] = {}
+    for i, name in enumerate(names):
+        if name in seen:
+            raise PlanError(
+                plan_file,
+                f"objects[{i}].name",
+                f"duplicate name {name!r} (also objects[{seen[name]}])",
+            )
+        seen[name] = i
+    if plan["order"] != names:
+        raise PlanError(
+            plan_file,
+            "order",
+            f"order {plan['order']} must list the objects in placement order, {names}",
+        )
+    for i, obj in enumerate(plan["objects"]):
+        norm = math.sqrt(sum(v * v for v in obj["goal_pose"]["q"]))
+        if abs(norm - 1.0) > 1e-3:
+            raise PlanError(
+                plan_file,
+                f"objects[{i}].goal_pose.q",
+                f"quaternion must be unit length, got {norm:.4f}",
+            )
+
+
+def _check_finite(data: Any, plan_file: object, path: tuple = ()) -> None:
+    # Python's json reads and writes NaN and Infinity, which are not JSON.
+    if isinstance(data, float) and not math.isfinite(data):
+        raise PlanError(plan_file, _json_path(path), f"number must be finite, got {data}")
+    if isinstance(data, dict):
+        for key, value in data.items():
+            _check_finite(value, plan_file, (*path, key))
+    elif isinstance(data, list):
+        for i, value in enumerate(data):
+            _check_finite(value, plan_file, (*path, i))
+
+
+def _json_path(path) -> str:
+    out = ""
+    for part in path:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out or "-"
+
+
+# ---------------------------------------------------------------------------- files
+def write_plan(path: str | os.PathLike, plan: dict[str, Any]) -> Path:
+    """Validate a plan and write it atomically (a temporary file, then ``os.replace``).
+
+    A plan that fails validation, or a failed write, leaves any existing file untouched.
+
+    Args:
+        path: Where to write ``plan.json``; missing parent folders are created.
+        plan: The plan (numpy scalars and arrays are converted to plain JSON values).
+
+    Returns:
+        The path written.
+
+    Raises:
+        PlanError: The plan is invalid (names field and reason).
+
+    """
+    path = Path(path)
+    data = _plain(plan)
+    validate_plan(data, path)
+    text = json.dumps(data, indent=2, allow_nan=False) + "\n"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def load_plan(path: str | os.PathLike) -> dict[str, Any]:
+    """Read and validate a plan file.
+
+    Args:
+        path: A ``plan.json``.
+
+    Returns:
+        The plan as a dict.
+
+    Raises:
+        PlanError: Missing file, invalid JSON or an invalid plan, naming file, field and reason.
+
+    """
+    path = Path(path)
+    if not path.exists():
+        raise PlanError(path, "-", "plan file does not exist")
+    if not path.is_file():
+        raise PlanError(path, "-", "not a file")
+    try:
+        data = json.loads(path.read_bytes())
+    except json.JSONDecodeError as exc:
+        raise PlanError(
+            path, "-", f"not valid JSON (line {exc.lineno}, column {exc.colno}): {exc.msg}"
+        ) from exc
+    except UnicodeDecodeError as exc:
+        raise PlanError(path, "-", f"not UTF-8 text: {exc.reason}") from exc
+    validate_plan(data, path)
+    return data
+
+
+def check_plan_scene(
+    plan: dict[str, Any], scene_spec: SceneSpec, plan_file: str | os.PathLike = _UNNAMED
+) -> None:
+    """Refuse a plan that was made for another scene.
+
+    Args:
+        plan: A validated plan.
+        scene_spec: The scene it is about to be used with.
+        plan_file: Named in errors.
+
+    Raises:
+        PlanError: The scene.json hash differs, or the plan's objects are not exactly the
+            scene's movable objects.
+
+    """
+    want = plan["scene"]["sha256"]
+    have = scene_spec.sha256
+    if want != have:
+        raise PlanError(
+            plan_file,
+            "scene.sha256",
+            f"plan was made for scene.json sha256 {want[:12]}…, this scene is {have[:12]}… "
+            f"({scene_spec.scene_file}): refusing (the scene changed after the plan was made; "
+            "optimize again)",
+        )
+    names = [o["name"] for o in plan["objects"]]
+    movable = [o.name for o in scene_spec.movable]
+    if sorted(names) != sorted(movable):
+        raise PlanError(
+            plan_file,
+            "objects",
+            f"plan places {sorted(names)} but the scene's movable objects are {sorted(movable)}: "
+            "refusing",
+        )
+
+
+def plan_to_action(
+    plan: dict[str, Any],
+    env: Any,
+    *,
+    plan_file: str | os.PathLike = _UNNAMED,
+    strict: bool = True,
+) -> np.ndarray:
+    """Encode a plan's order and goal poses back into an action of ``env``.
+
+    Args:
+        plan: A validated plan.
+        env: An (unwrapped) env of the plan's scene with ``height_mode == "absolute"``
+            (a plan's goal heights are absolute).
+        plan_file: Named in errors.
+        strict: Raise if a goal pose cannot be expressed by the env's action (outside the
+            task's bounds, or off its fixed dofs); with False it is clipped silently.
+
+    Returns:
+        A ``(1, dim)`` float64 action in ``[-1, 1]`` that decodes to the plan's arrangement.
+
+    Raises:
+        ValueError: The env is not in absolute height mode.
+        PlanError: The plan's objects are not the env's movable objects, or (``strict``) a
+            goal pose is not reachable through the action.
+
+    """
+    if env.height_mode != "absolute":
+        raise ValueError(
+            f"plan_to_action needs an env with height_mode='absolute', not {env.height_mode!r}: "
+            "a plan's goal heights are absolute"
+        )
+    movable = [o.name for o in env.scene_spec.movable]
+    names = [o["name"] for o in plan["objects"]]
+    if sorted(names) != sorted(movable):
+        raise PlanError(
+            plan_file,
+            "objects",
+            f"plan places {sorted(names)} but the env's movable objects are {sorted(movable)}",
+        )
+    index = {name: i for i, name in enumerate(movable)}
+    order = np.array([[index[name] for name in names]], dtype=int)
+    poses = np.zeros((1, len(movable), 7))
+    for obj in plan["objects"]:
+        pose = obj["goal_pose"]
+        poses[0, index[obj["name"]]] = [*pose["p"], *pose["q"]]
+    action = env.encode(Arrangement(order=order, poses=poses))
+    if strict:
+        back = env.decode(action).poses[0]
+        for k, obj in enumerate(plan["objects"]):
+            i = index[obj["name"]]
+            dp = float(np.linalg.norm(back[i, :3] - poses[0, i, :3]))
+            da = float(quat_angle(back[i, 3:], poses[0, i, 3:]))
+            if dp > _POSITION_TOL or da > _ANGLE_TOL:
+                raise PlanError(
+                    plan_file,
+                    f"objects[{k}].goal_pose",
+                    f"goal pose of {obj['name']!r} is outside this env's task bounds or fixed "
+                    f"dofs (replay would move it by {dp * 1000:.1f} mm and {np.degrees(da):.2f} "
+                    "deg); pass strict=False to clip",
+                )
+    return action
