@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 from optim.base import Optimizer
+from optim.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from optim.cmaes import CMAES
+from optim.evaluate import evaluate, reset
 from optim.evolution import EvolutionarySearch
 from optim.random_search import RandomSearch
+from optim.run import RunResult, run
+from optim.validation import ValidationResult, validate
 
 #: Optimizer classes by their ``name``.
 OPTIMIZERS: dict[str, type[Optimizer]] = {
@@ -46,8 +50,17 @@ def make_optimizer(
 __all__ = [
     "CMAES",
     "OPTIMIZERS",
+    "CheckpointError",
     "EvolutionarySearch",
     "Optimizer",
     "RandomSearch",
+    "RunResult",
+    "ValidationResult",
+    "evaluate",
+    "load_checkpoint",
     "make_optimizer",
+    "reset",
+    "run",
+    "save_checkpoint",
+    "validate",
 ]

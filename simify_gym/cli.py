@@ -1,8 +1,9 @@
 """The ``simify`` console script.
 
-Sub-commands so far: ``envs`` (list the env ids), ``check-scene DIR`` (validate a scene
-directory and build it once) and ``random ENV_ID`` (score random arrangements: the paper's
-MeshGen-Rand baseline, and the main job until ``simify optimize`` lands).
+Sub-commands: ``optimize ENV_ID`` (search an arrangement, write a plan and pictures),
+``evaluate PLAN`` (score a plan over noisy rollouts), ``envs`` (list the env ids),
+``check-scene DIR`` (validate a scene directory and build it once) and ``random ENV_ID``
+(score random arrangements: the paper's MeshGen-Rand baseline).
 """
 
 from __future__ import annotations
@@ -14,7 +15,8 @@ import time
 from pathlib import Path
 
 
-def _make_env(env_id: str, scene: str | None, **kwargs):
+def make_env(env_id: str, scene: str | None, **kwargs):
+    """An unwrapped env for a CLI command, with clear errors for a bad id or scene argument."""
     import gymnasium as gym
 
     import simify_gym
@@ -49,7 +51,7 @@ def cmd_check_scene(args) -> int:
 
     try:
         spec = load_scene(args.scene)
-        env = _make_env("Simify-Scene", args.scene, num_envs=1, sim_backend="cpu")
+        env = make_env("Simify-Scene", args.scene, num_envs=1, sim_backend="cpu")
         env.close()
     except (SceneError, SimulationBuildError) as exc:
         print(f"simify: invalid scene: {exc}", file=sys.stderr)
@@ -68,7 +70,7 @@ def cmd_random(args) -> int:
 
     if args.rollouts <= 0 or args.num_envs <= 0:
         raise SystemExit("simify: --rollouts and --num-envs must be positive")
-    env = _make_env(
+    env = make_env(
         args.env_id,
         args.scene,
         num_envs=args.num_envs,
@@ -132,6 +134,9 @@ def build_parser() -> argparse.ArgumentParser:
     rand.add_argument("--seed", type=int, default=0)
     rand.add_argument("--out", default=None, help="write a JSON summary here")
     rand.set_defaults(func=cmd_random)
+    from simify_gym.cli_optimize import add_commands
+
+    add_commands(sub)
     return parser
 
 

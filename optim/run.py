@@ -1,0 +1,414 @@
+"""Run an ask/tell optimizer on a batched env, with checkpoints, resume and validation.
+
+:func:`run` writes into ``out_dir``:
+
+* ``checkpoint.pkl`` after every generation (atomic; see :mod:`optim.checkpoint`): the
+  optimizer's state, the history, the pool of best candidates and the run settings;
+* ``history.csv`` after every generation (atomic), one row per generation with the columns
+  :data:`HISTORY_FIELDS`;
+* ``rewards.png`` at the end: best-so-far and mean reward per generation;
+* ``run.json`` at the end: the summary (optimizer and settings, best action, expected reward).
+
+Every generation ``g`` (0-based) starts with ``env.reset(seed=seed * 1_000_003 + g)``, so the
+noise a generation sees does not depend on what ran before it, and resuming from a checkpoint
+gives exactly the run that was not interrupted (for an optimizer whose ``state_dict`` is
+complete, as :class:`optim.base.Optimizer` requires).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from optim.base import Optimizer
+from optim.checkpoint import (
+    CheckpointError,
+    atomic_write_bytes,
+    atomic_write_text,
+    load_checkpoint,
+    save_checkpoint,
+)
+from optim.evaluate import action_dim, evaluate, reset
+from optim.validation import ValidationResult, validate
+
+CHECKPOINT_NAME = "checkpoint.pkl"
+HISTORY_NAME = "history.csv"
+PLOT_NAME = "rewards.png"
+SUMMARY_NAME = "run.json"
+
+#: Columns of ``history.csv`` and keys of each ``RunResult.history`` row.
+#: ``generation`` counts from 1 (generations done); ``best_reward`` is the best single rollout
+#: so far; ``gen_*`` are over the generation's finite rewards; ``nan_count`` its NaN rewards;
+#: ``rollouts`` its rollouts; ``seconds`` its wall time (ask, evaluate, tell).
+HISTORY_FIELDS = (
+    "generation",
+    "best_reward",
+    "gen_best",
+    "gen_mean",
+    "gen_std",
+    "nan_count",
+    "rollouts",
+    "seconds",
+    "rollouts_per_s",
+)
+
+_REQUIRED_KEYS = ("optimizer", "history", "pool_x", "pool_r", "settings")
+
+
+@dataclass
+class RunResult:
+    """Outcome of :func:`run`.
+
+    Attributes:
+        best_action: ``(dim,)`` the chosen action.
+        best_reward: Its validated mean reward, or its single-rollout reward without validation.
+        reward_std: Standard deviation of its validation rewards (NaN without validation).
+        validation: The :class:`~optim.validation.ValidationResult`, or ``None``.
+        history: One dict per generation, keys :data:`HISTORY_FIELDS`.
+        seconds: Wall time of all generations (including those of earlier, resumed sessions)
+            plus this call's validation.
+        rollouts: Rollouts of all generations plus this call's validation.
+    """
+
+    best_action: np.ndarray
+    best_reward: float
+    reward_std: float
+    validation: ValidationResult | None
+    history: list[dict[str, Any]] = field(default_factory=list)
+    seconds: float = 0.0
+    rollouts: int = 0
+
+
+def generation_seed(seed: int, generation: int) -> int:
+    """Env seed of 0-based ``generation`` of a run with ``seed``."""
+    return int(seed) * 1_000_003 + int(generation)
+
+
+def run(
+    env: Any,
+    optimizer: Optimizer,
+    generations: int,
+    out_dir: str | Path,
+    *,
+    seed: int = 0,
+    validation_candidates: int = 16,
+    validation_repeats: int = 64,
+    validate_results: bool = True,
+    resume: bool = False,
+    progress: bool = True,
+) -> RunResult:
+    """Optimise the env's reward for ``generations`` generations, then validate.
+
+    Each generation resets the env with :func:`generation_seed`, asks the optimizer for a
+    population, evaluates it (one rollout per candidate), tells the rewards, appends a history
+    row and saves ``checkpoint.pkl`` and ``history.csv``. The ``validation_candidates`` best
+    distinct candidates seen over all generations (by single-rollout reward) are kept; at the
+    end each is re-evaluated ``validation_repeats`` times and the best mean wins. With
+    ``validate_results=False`` the best single-rollout candidate is returned as is.
+
+    Args:
+        env: A batched env (see :mod:`optim.evaluate`) whose action size is ``optimizer.dim``.
+        optimizer: A fresh optimizer, or (with ``resume``) one built with the same arguments
+            as the one of the checkpoint.
+        generations: Total number of generations of the run (counting resumed ones), ``>= 1``.
+        out_dir: Output folder, created if missing. A fresh run overwrites its files.
+        seed: Run seed: env noise of the generations and of the validation derive from it.
+        validation_candidates: Size of the pool of best candidates that is validated.
+        validation_repeats: Rollouts per candidate in the validation.
+        validate_results: Validate the pool (else "NoVal": best single rollout).
+        resume: Continue from ``out_dir/checkpoint.pkl``: restore the optimizer, history and
+            pool and run the generations still missing; a finished run only re-validates.
+        progress: Show a tqdm progress bar.
+
+    Returns:
+        The :class:`RunResult`.
+
+    Raises:
+        ValueError: Bad arguments, an optimizer whose ``dim`` is not the env's action size, or
+            (on resume) a checkpoint of another seed, optimizer or action size.
+        CheckpointError: On resume, if the checkpoint is missing, corrupt or incomplete; the
+            file is left as it is.
+    """
+    if int(generations) != generations or generations <= 0:
+        raise ValueError(f"generations must be a positive integer, got {generations!r}")
+    if int(validation_candidates) != validation_candidates or validation_candidates < 1:
+        raise ValueError(
+            f"validation_candidates must be a positive integer, got {validation_candidates!r}"
+        )
+    if validate_results and (
+        int(validation_repeats) != validation_repeats or validation_repeats < 1
+    ):
+        raise ValueError(
+            f"validation_repeats must be a positive integer, got {validation_repeats!r}"
+        )
+    generations = int(generations)
+    validation_candidates = int(validation_candidates)
+    seed = int(seed)
+    dim = action_dim(env)
+    if optimizer.dim != dim:
+        raise ValueError(f"optimizer has dim {optimizer.dim} but the env's actions have {dim}")
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt_path = out / CHECKPOINT_NAME
+    name = optimizer.name or type(optimizer).__name__
+    settings = {
+        "optimizer": name,
+        "optimizer_settings": optimizer.settings(),
+        "dim": dim,
+        "popsize": optimizer.popsize,
+        "seed": seed,
+        "generations": generations,
+        "validation_candidates": validation_candidates,
+        "validation_repeats": int(validation_repeats),
+        "validate_results": bool(validate_results),
+    }
+
+    history: list[dict[str, Any]] = []
+    pool_x = np.empty((0, dim))
+    pool_r = np.empty(0)
+    resumed_from = None
+    if resume:
+        history, pool_x, pool_r = _restore(ckpt_path, optimizer, settings)
+        pool_x, pool_r = pool_x[:validation_candidates], pool_r[:validation_candidates]
+        resumed_from = len(history)
+
+    done = len(history)
+    best_so_far = max((r["best_reward"] for r in history), default=-math.inf)
+    bar = tqdm(
+        total=max(generations, done),
+        initial=done,
+        desc=str(name),
+        unit="gen",
+        disable=not progress,
+        dynamic_ncols=True,
+    )
+    try:
+        for g in range(done, generations):
+            start = time.perf_counter()
+            reset(env, generation_seed(seed, g))
+            population = np.asarray(optimizer.ask(), dtype=np.float64)
+            rewards = evaluate(env, population)
+            optimizer.tell(population, rewards)
+            seconds = time.perf_counter() - start
+
+            pool_x, pool_r = _update_pool(
+                pool_x, pool_r, population, rewards, validation_candidates
+            )
+            row = _history_row(g + 1, rewards, best_so_far, seconds)
+            best_so_far = row["best_reward"]
+            history.append(row)
+            state = {
+                "optimizer": optimizer.state_dict(),
+                "history": history,
+                "pool_x": pool_x,
+                "pool_r": pool_r,
+                "settings": settings,
+                "generation": g + 1,
+            }
+            save_checkpoint(ckpt_path, state)
+            _write_history(out / HISTORY_NAME, history)
+            bar.update(1)
+            bar.set_postfix(
+                best=f"{row['best_reward']:.4g}",
+                mean=f"{row['gen_mean']:.4g}",
+                rps=f"{row['rollouts_per_s']:.3g}",
+                refresh=False,
+            )
+    finally:
+        bar.close()
+
+    start = time.perf_counter()
+    validation = None
+    validation_rollouts = 0
+    if validate_results:
+        validation = validate(env, pool_x, int(validation_repeats), seed)
+        best_action = validation.action
+        best_reward, reward_std = validation.best_mean, validation.best_std
+        validation_rollouts = validation.rewards.size
+    else:
+        best_action = pool_x[0].copy()
+        best_reward, reward_std = float(pool_r[0]), math.nan
+    validation_seconds = time.perf_counter() - start
+
+    optimization_seconds = float(sum(r["seconds"] for r in history))
+    optimization_rollouts = int(sum(r["rollouts"] for r in history))
+    _plot(out / PLOT_NAME, history, best_reward if validation is not None else None)
+    summary = {
+        "optimizer": {"name": name, "settings": optimizer.settings()},
+        "dim": dim,
+        "generations": len(history),
+        "seed": seed,
+        "resumed_from_generation": resumed_from,
+        "best_action": [float(v) for v in best_action],
+        "expected_reward": {
+            "mean": best_reward,
+            "std": reward_std,
+            "validated": validation is not None,
+            "candidates": 0 if validation is None else int(validation.means.shape[0]),
+            "repeats": 0 if validation is None else validation.repeats,
+        },
+        "best_single_reward": float(pool_r[0]),
+        "validation": None if validation is None else validation.to_dict(),
+        "timings": {
+            "optimization_seconds": optimization_seconds,
+            "validation_seconds": validation_seconds,
+            "total_seconds": optimization_seconds + validation_seconds,
+            "optimization_rollouts": optimization_rollouts,
+            "validation_rollouts": validation_rollouts,
+            "optimization_rollouts_per_s": (
+                optimization_rollouts / optimization_seconds if optimization_seconds > 0 else None
+            ),
+        },
+        "history_final": history[-1],
+    }
+    atomic_write_text(out / SUMMARY_NAME, json.dumps(_jsonable(summary), indent=2) + "\n")
+    return RunResult(
+        best_action=np.asarray(best_action, dtype=np.float64).copy(),
+        best_reward=float(best_reward),
+        reward_std=float(reward_std),
+        validation=validation,
+        history=[dict(r) for r in history],
+        seconds=optimization_seconds + validation_seconds,
+        rollouts=optimization_rollouts + validation_rollouts,
+    )
+
+
+# --------------------------------------------------------------------------- helpers
+def _restore(
+    path: Path, optimizer: Optimizer, settings: dict[str, Any]
+) -> tuple[list[dict[str, Any]], np.ndarray, np.ndarray]:
+    """Load the checkpoint, check it fits this run, restore the optimizer."""
+    state = load_checkpoint(path)
+    missing = [k for k in _REQUIRED_KEYS if k not in state]
+    if missing:
+        raise CheckpointError(f"checkpoint {path}: incomplete, missing {', '.join(missing)}")
+    old = state["settings"]
+    for key in ("optimizer", "dim", "popsize", "seed"):
+        if old.get(key) != settings[key]:
+            raise ValueError(
+                f"checkpoint {path} was written by a run with {key}={old.get(key)!r}; "
+                f"this run has {key}={settings[key]!r}"
+            )
+    try:
+        optimizer.load_state_dict(state["optimizer"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise CheckpointError(f"checkpoint {path}: cannot restore the optimizer ({e})") from e
+    history = [dict(r) for r in state["history"]]
+    pool_x = np.asarray(state["pool_x"], dtype=np.float64).reshape(-1, settings["dim"])
+    pool_r = np.asarray(state["pool_r"], dtype=np.float64).reshape(-1)
+    if not history or pool_x.shape[0] != pool_r.shape[0] or pool_x.shape[0] == 0:
+        raise CheckpointError(f"checkpoint {path}: has no generations or candidates")
+    return history, pool_x, pool_r
+
+
+def _update_pool(
+    pool_x: np.ndarray,
+    pool_r: np.ndarray,
+    population: np.ndarray,
+    rewards: np.ndarray,
+    size: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The ``size`` best distinct candidates of the pool and a new population.
+
+    NaN rewards rank as ``-inf``. A candidate already in the pool keeps its first reward;
+    ties keep the older candidate first.
+    """
+    xs = np.concatenate([pool_x, population])
+    rs = np.concatenate([pool_r, np.where(np.isnan(rewards), -np.inf, rewards)])
+    seen: set[bytes] = set()
+    keep = []
+    for i, x in enumerate(xs):
+        key = np.ascontiguousarray(x).tobytes()
+        if key not in seen:
+            seen.add(key)
+            keep.append(i)
+    keep = np.asarray(keep)
+    order = keep[np.argsort(-rs[keep], kind="stable")][:size]
+    return xs[order].copy(), rs[order].copy()
+
+
+def _history_row(
+    generation: int, rewards: np.ndarray, best_so_far: float, seconds: float
+) -> dict[str, Any]:
+    finite = rewards[np.isfinite(rewards)]
+    not_nan = rewards[~np.isnan(rewards)]
+    gen_best = float(not_nan.max()) if not_nan.size else math.nan
+    best = best_so_far if not gen_best > best_so_far else gen_best
+    return {
+        "generation": int(generation),
+        "best_reward": float(best),
+        "gen_best": gen_best,
+        "gen_mean": float(finite.mean()) if finite.size else math.nan,
+        "gen_std": float(finite.std()) if finite.size else math.nan,
+        "nan_count": int(np.isnan(rewards).sum()),
+        "rollouts": int(rewards.size),
+        "seconds": float(seconds),
+        "rollouts_per_s": float(rewards.size / seconds) if seconds > 0 else math.inf,
+    }
+
+
+def _write_history(path: Path, history: list[dict[str, Any]]) -> None:
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=HISTORY_FIELDS, lineterminator="\n")
+    writer.writeheader()
+    for row in history:
+        writer.writerow({k: row[k] for k in HISTORY_FIELDS})
+    atomic_write_text(path, buf.getvalue())
+
+
+def _plot(path: Path, history: list[dict[str, Any]], validated: float | None) -> None:
+    """Best-so-far and mean (with its std band) reward per generation, as a PNG."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.ticker import MaxNLocator
+
+    def col(key: str) -> np.ndarray:
+        v = np.array([r[key] for r in history], dtype=np.float64)
+        return np.where(np.isfinite(v), v, np.nan)
+
+    gens = col("generation")
+    best, mean, std = col("best_reward"), col("gen_mean"), col("gen_std")
+    fig = Figure(figsize=(7, 4), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    ax.plot(gens, best, marker=".", label="best so far (single rollout)")
+    ax.plot(gens, mean, marker=".", label="generation mean")
+    ax.fill_between(gens, mean - std, mean + std, alpha=0.2, color="C1", linewidth=0)
+    if validated is not None and np.isfinite(validated):
+        ax.axhline(validated, color="k", linestyle="--", linewidth=1, label="validated mean")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel("generation")
+    ax.set_ylabel("reward")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def _jsonable(x: Any) -> Any:
+    """Plain JSON values: numpy to Python, non-finite floats to ``None``."""
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, np.generic):
+        return _jsonable(x.item())
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if x is None or isinstance(x, (bool, int, str)):
+        return x
+    return str(x)

@@ -1,0 +1,214 @@
+"""``simify optimize`` and ``simify evaluate``: search an arrangement, write and score a plan."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+DEFAULT_NUM_ENVS = 512
+DEFAULT_GENERATIONS = 12
+
+
+def add_commands(sub) -> None:
+    """Register the two sub-commands on an argparse sub-parser collection."""
+    opt = sub.add_parser("optimize", help="search the best arrangement and write a plan")
+    opt.add_argument("env_id")
+    opt.add_argument("--scene", default=None, help="scene directory (Simify-Scene only)")
+    opt.add_argument("--num-envs", type=int, default=DEFAULT_NUM_ENVS, help="population size")
+    opt.add_argument("--generations", type=int, default=DEFAULT_GENERATIONS)
+    opt.add_argument("--optimizer", default="evo", help="evo, random or cma")
+    opt.add_argument("--no-validation", action="store_true", help="skip the validation stage")
+    opt.add_argument("--validation-candidates", type=int, default=16)
+    opt.add_argument("--validation-repeats", type=int, default=64)
+    opt.add_argument("--seed", type=int, default=0)
+    opt.add_argument("--out", default=None, help="results folder (default results/ENV_ID)")
+    opt.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
+    opt.add_argument("--workers", type=int, default=None, help="CPU processes (default: cores)")
+    opt.add_argument("--height-mode", default="absolute", choices=["absolute", "drop"])
+    opt.add_argument("--sim-backend", default="auto", choices=["auto", "cpu", "gpu"])
+    opt.add_argument("--quiet", action="store_true", help="no progress bar")
+    opt.set_defaults(func=cmd_optimize)
+
+    ev = sub.add_parser("evaluate", help="score a plan over noisy rollouts (the paper's way)")
+    ev.add_argument("plan")
+    ev.add_argument("--repeats", type=int, default=2048)
+    ev.add_argument("--scene", default=None, help="scene directory, if not the plan's own")
+    ev.add_argument("--num-envs", type=int, default=512)
+    ev.add_argument("--workers", type=int, default=None)
+    ev.add_argument("--seed", type=int, default=12345)
+    ev.add_argument("--sim-backend", default="auto", choices=["auto", "cpu", "gpu"])
+    ev.add_argument("--out", default=None, help="write the scores as JSON here")
+    ev.set_defaults(func=cmd_evaluate)
+
+
+def _workers(requested: int | None, backend: str) -> int:
+    if backend == "gpu":
+        return 1
+    return max(1, requested if requested is not None else (os.cpu_count() or 1))
+
+
+def cmd_optimize(args) -> int:
+    """Run the search, validate, and write plan.json, history, plots and a picture."""
+    import optim
+    from simify_gym.cli import make_env
+    from simify_gym.plan import make_plan, write_plan
+    from simify_gym.render import render_arrangement
+
+    if args.num_envs < 2 or args.generations < 1:
+        raise SystemExit("simify: --num-envs must be >= 2 and --generations >= 1")
+    if args.optimizer not in optim.OPTIMIZERS:
+        raise SystemExit(
+            f"simify: unknown optimizer {args.optimizer!r}; valid: {', '.join(optim.OPTIMIZERS)}"
+        )
+    out = Path(args.out or Path("results") / args.env_id)
+    start = time.perf_counter()
+    env = make_env(
+        args.env_id,
+        args.scene,
+        num_envs=args.num_envs,
+        sim_backend=args.sim_backend,
+        num_workers=_workers(args.workers, args.sim_backend),
+        height_mode=args.height_mode,
+    )
+    try:
+        params = {"generations": args.generations} if args.optimizer == "evo" else {}
+        optimizer = optim.make_optimizer(
+            args.optimizer,
+            dim=env.codec.dim,
+            popsize=args.num_envs,
+            seed=args.seed,
+            key_indices=env.order_key_indices,
+            **params,
+        )
+        result = optim.run(
+            env,
+            optimizer,
+            args.generations,
+            out,
+            seed=args.seed,
+            validation_candidates=args.validation_candidates,
+            validation_repeats=args.validation_repeats,
+            validate_results=not args.no_validation,
+            resume=args.resume,
+            progress=not args.quiet,
+        )
+        # One noise-free rollout of the winner: the settled picture and the resolved goals.
+        noise = env.placement_noise, env.rotation_noise
+        env.placement_noise = env.rotation_noise = 0.0
+        env.reset(seed=args.seed)
+        _, _, _, _, info = env.step(np.repeat(result.best_action[None], env.num_envs, axis=0))
+        env.placement_noise, env.rotation_noise = noise
+        if result.validation is not None:
+            per_rollout = env.task.score(
+                np.asarray(result.validation.rewards)[result.validation.index]
+            )
+        else:
+            per_rollout = env.task.score(np.array([result.best_reward]))
+        plan = make_plan(
+            env,
+            result.best_action,
+            env_id=args.env_id,
+            scene_path=args.scene,
+            reward_mean=result.best_reward,
+            reward_std=result.reward_std,
+            task_score_mean=float(per_rollout.mean()),
+            task_score_std=float(per_rollout.std()),
+            rollouts=int(result.rollouts),
+            optimizer={
+                "name": args.optimizer,
+                "settings": optimizer.settings(),
+                "generations": args.generations,
+                "popsize": args.num_envs,
+                "rollouts": int(result.rollouts),
+            },
+            validation=None
+            if args.no_validation
+            else {"candidates": args.validation_candidates, "repeats": args.validation_repeats},
+            seed=args.seed,
+            timings={"total_s": round(time.perf_counter() - start, 2)},
+            goal_poses=info["goal_poses"].numpy()[0],
+        )
+        write_plan(out / "plan.json", plan)
+        render_arrangement(
+            env.scene_spec,
+            info["final_poses"].numpy()[0],
+            out / "arrangement.png",
+            title=f"{args.env_id}: best arrangement after settling",
+        )
+    finally:
+        env.close()
+    print(
+        f"{args.env_id}: expected task score {plan['expected']['task_score_mean']:.1f} %"
+        f" (reward {result.best_reward:.4f} ± {result.reward_std:.4f}) after"
+        f" {int(result.rollouts)} rollouts in {time.perf_counter() - start:.0f} s"
+    )
+    print(f"wrote {out / 'plan.json'}, {out / 'arrangement.png'}, {out / 'rewards.png'}")
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    """Score a plan over noisy rollouts, rescaled to a task score in %."""
+    import optim
+    from simify_gym.cli import make_env
+    from simify_gym.plan import PlanError, check_plan_scene, load_plan, plan_to_action
+
+    if args.repeats <= 0 or args.num_envs <= 0:
+        raise SystemExit("simify: --repeats and --num-envs must be positive")
+    try:
+        plan = load_plan(args.plan)
+    except PlanError as exc:
+        print(f"simify: {exc}", file=sys.stderr)
+        return 2
+    env_id = plan["scene"]["env_id"] or "Simify-Scene"
+    scene = args.scene or plan["scene"]["path"]
+    if env_id != "Simify-Scene":
+        scene = args.scene
+    env = make_env(
+        env_id,
+        scene,
+        num_envs=min(args.num_envs, args.repeats),
+        sim_backend=args.sim_backend,
+        num_workers=_workers(args.workers, args.sim_backend),
+        # A plan holds absolute goal poses (drop heights already resolved): replay them as such.
+        height_mode="absolute",
+    )
+    try:
+        check_plan_scene(plan, env.scene_spec, args.plan)
+        action = plan_to_action(plan, env, plan_file=args.plan)[0]
+        optim.reset(env, args.seed)
+        start = time.perf_counter()
+        rewards = optim.evaluate(env, np.repeat(action[None], args.repeats, axis=0))
+        seconds = time.perf_counter() - start
+        scores = env.task.score(np.nan_to_num(rewards, nan=env.task.min_reward))
+    except PlanError as exc:
+        print(f"simify: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        env.close()
+    summary = {
+        "plan": str(args.plan),
+        "repeats": int(args.repeats),
+        "task_score_mean": float(scores.mean()),
+        "task_score_std": float(scores.std()),
+        "reward_mean": float(np.nanmean(rewards)),
+        "reward_std": float(np.nanstd(rewards)),
+        "expected_task_score": plan["expected"]["task_score_mean"],
+        "seconds": round(seconds, 2),
+    }
+    print(
+        f"{env_id}: task score {summary['task_score_mean']:.1f} ± {summary['task_score_std']:.1f} %"
+        f" over {args.repeats} noisy rollouts (plan expected"
+        f" {summary['expected_task_score']:.1f} %)"
+    )
+    if args.out:
+        path = Path(args.out)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_text(json.dumps(summary, indent=2) + "\n")
+        tmp.replace(path)
+    return 0
