@@ -115,10 +115,11 @@ def cmd_optimize(args) -> int:
             env_id=args.env_id,
             scene_path=args.scene,
             reward_mean=result.best_reward,
-            reward_std=result.reward_std,
+            # Without validation the expectation rests on the one rollout that scored best.
+            reward_std=0.0 if result.validation is None else result.reward_std,
             task_score_mean=float(per_rollout.mean()),
             task_score_std=float(per_rollout.std()),
-            rollouts=int(result.rollouts),
+            rollouts=len(per_rollout),
             optimizer={
                 "name": args.optimizer,
                 "settings": optimizer.settings(),
@@ -130,7 +131,7 @@ def cmd_optimize(args) -> int:
             if args.no_validation
             else {"candidates": args.validation_candidates, "repeats": args.validation_repeats},
             seed=args.seed,
-            timings={"total_s": round(time.perf_counter() - start, 2)},
+            timings=_timings(out, start),
             goal_poses=info["goal_poses"].numpy()[0],
         )
         write_plan(out / "plan.json", plan)
@@ -144,11 +145,21 @@ def cmd_optimize(args) -> int:
         env.close()
     print(
         f"{args.env_id}: expected task score {plan['expected']['task_score_mean']:.1f} %"
-        f" (reward {result.best_reward:.4f} ± {result.reward_std:.4f}) after"
+        f" (reward {result.best_reward:.4f} ± {plan['expected']['reward_std']:.4f}) after"
         f" {int(result.rollouts)} rollouts in {time.perf_counter() - start:.0f} s"
     )
     print(f"wrote {out / 'plan.json'}, {out / 'arrangement.png'}, {out / 'rewards.png'}")
     return 0
+
+
+def _timings(out: Path, start: float) -> dict:
+    """Optimization and validation seconds from the run summary, plus the wall time so far."""
+    run_timings = json.loads((out / "run.json").read_text()).get("timings", {})
+    return {
+        "optimize_s": round(float(run_timings.get("optimization_seconds", 0.0)), 2),
+        "validate_s": round(float(run_timings.get("validation_seconds", 0.0)), 2),
+        "total_s": round(time.perf_counter() - start, 2),
+    }
 
 
 def cmd_evaluate(args) -> int:

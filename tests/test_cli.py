@@ -57,3 +57,62 @@ def test_console_script_is_installed():
     script = Path(sys.executable).parent / "simify"
     result = subprocess.run([str(script), "envs"], capture_output=True, text=True, check=True)
     assert "Simify-Dominoes" in result.stdout
+
+
+def test_optimize_then_evaluate_end_to_end(tmp_path, capsys):
+    out = tmp_path / "run"
+    args = ["optimize", "Simify-Cantilever", "--num-envs", "8", "--generations", "2"]
+    args += ["--validation-candidates", "2", "--validation-repeats", "4", "--workers", "1"]
+    args += ["--out", str(out), "--quiet"]
+    assert main(args) == 0
+    for name in ("plan.json", "history.csv", "rewards.png", "arrangement.png", "checkpoint.pkl"):
+        assert (out / name).is_file(), name
+    plan = json.loads((out / "plan.json").read_text())
+    assert plan["format"] == "simify-plan/1" and plan["scene"]["env_id"] == "Simify-Cantilever"
+    assert len(plan["objects"]) == 2
+    result = tmp_path / "eval.json"
+    evaluate = ["evaluate", str(out / "plan.json"), "--repeats", "16", "--num-envs", "8"]
+    assert main([*evaluate, "--workers", "1", "--out", str(result)]) == 0
+    summary = json.loads(result.read_text())
+    assert summary["repeats"] == 16 and 0 <= summary["task_score_mean"] <= 100
+    # Resume a finished run: it re-validates and writes the plan again.
+    assert main([*args, "--resume"]) == 0
+
+
+def test_optimize_rejects_bad_budgets_and_optimizers(tmp_path):
+    base = ["optimize", "Simify-Cantilever", "--out", str(tmp_path / "x"), "--workers", "1"]
+    with pytest.raises(SystemExit, match="valid: evo, random, cma"):
+        main([*base, "--optimizer", "nelder-mead"])
+    with pytest.raises(SystemExit, match="--generations >= 1"):
+        main([*base, "--generations", "0"])
+    assert not (tmp_path / "x").exists()
+
+
+def test_evaluate_refuses_a_plan_for_another_scene(tmp_path, capsys):
+    scene = tmp_path / "scene"
+    shutil.copytree(builtin_scene_dir("cantilever"), scene)
+    out = tmp_path / "run"
+    args = ["optimize", "Simify-Scene", "--scene", str(scene), "--num-envs", "4"]
+    args += [
+        "--generations",
+        "1",
+        "--no-validation",
+        "--workers",
+        "1",
+        "--out",
+        str(out),
+        "--quiet",
+    ]
+    assert main(args) == 0
+    data = json.loads((scene / "scene.json").read_text())
+    data["objects"][1]["friction"] = 0.9  # the scene changed after planning
+    (scene / "scene.json").write_text(json.dumps(data))
+    assert main(["evaluate", str(out / "plan.json"), "--repeats", "4", "--workers", "1"]) == 2
+    assert "refusing" in capsys.readouterr().err
+
+
+def test_evaluate_reports_a_broken_plan(tmp_path, capsys):
+    plan = tmp_path / "plan.json"
+    plan.write_text("{not json")
+    assert main(["evaluate", str(plan)]) == 2
+    assert "plan.json" in capsys.readouterr().err

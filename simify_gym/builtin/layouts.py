@@ -234,7 +234,9 @@ def dominoes() -> BuiltinScene:
         "bounds": {"x": [0.0, 0.70], "y": [-0.05, 0.05], "z": [0.02, 0.70]},
         "fixed": {},
         "params": {},
-        "score_range": [0.0, 0.10],
+        # A toppled target lies on its side: its centre of mass (5 cm up, 3 cm radius) moves
+        # about 8 cm. Moving it that far counts as knocking it over (100 %).
+        "score_range": [0.0, 0.08],
     }
     return BuiltinScene("dominoes", objects, task)
 
