@@ -124,7 +124,7 @@ def run_episodes(
     active = np.zeros((c, b), dtype=bool)  # placed or standing, not fallen
     placed = np.zeros(c, dtype=np.int64)
     since = np.zeros(c, dtype=np.int64)
-    poses = np.broadcast_to(initial, (c, b, 7))
+    poses = np.tile(initial, (c, 1, 1))
     steps = 0
     waiting = 0  # next episode to start
 
@@ -154,6 +154,7 @@ def run_episodes(
         active[copies] = False
         active[copies, movable:] = True  # targets stand from the start
         placed[copies] = 0
+        poses[copies] = initial  # drop heights of the first placement see the fresh copy
         place(copies)
 
     def finish(copies: np.ndarray) -> None:

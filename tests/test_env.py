@@ -377,3 +377,16 @@ def test_refilling_runs_more_rollouts_than_copies(tower):
     with pytest.raises(ValueError, match="max_copies"):
         make("Simify-Stacking", max_copies=0)
     env.close()
+
+
+def test_drop_heights_after_refilling_see_the_fresh_copy(tower):
+    """Refilled copies resolve drop heights against their new episode, not the last one's."""
+    env = exact("Simify-Stacking", 24, max_copies=8, height_mode="drop")
+    env.reset(seed=0)
+    arrangement = tower(24)
+    poses = np.array(arrangement.poses)
+    poses[..., 2] = 0.002
+    _, reward, _, _, info = env.step(env.encode(Arrangement(arrangement.order, poses)))
+    np.testing.assert_allclose(reward.numpy(), TOWER_HEIGHT, atol=0.004)
+    np.testing.assert_allclose(info["goal_poses"].numpy()[:, 2, 2], 0.027, atol=0.002)
+    env.close()
