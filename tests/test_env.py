@@ -379,8 +379,8 @@ def test_refilling_runs_more_rollouts_than_copies(tower):
     env.close()
 
 
-def test_drop_heights_after_refilling_see_the_fresh_copy(tower):
-    """Refilled copies resolve drop heights against their new episode, not the last one's."""
+def test_drop_heights_with_refilling_build_every_tower(tower):
+    """Drop heights and refilled copies together: 24 towers on 8 copies all stand."""
     env = exact("Simify-Stacking", 24, max_copies=8, height_mode="drop")
     env.reset(seed=0)
     arrangement = tower(24)
