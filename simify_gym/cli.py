@@ -14,6 +14,8 @@ import sys
 import time
 from pathlib import Path
 
+from simify_gym.files import atomic_write_text
+
 
 def make_env(env_id: str, scene: str | None, **kwargs):
     """An unwrapped env for a CLI command, with clear errors for a bad id or scene argument."""
@@ -108,10 +110,7 @@ def cmd_random(args) -> int:
     )
     if args.out:
         out = Path(args.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_suffix(out.suffix + ".tmp")
-        tmp.write_text(json.dumps(summary, indent=2) + "\n")
-        tmp.replace(out)
+        atomic_write_text(out, json.dumps(summary, indent=2) + "\n")
         print(f"wrote {out}")
     return 0
 

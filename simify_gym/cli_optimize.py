@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from simify_gym.files import atomic_write_text
+
 DEFAULT_NUM_ENVS = 512
 DEFAULT_GENERATIONS = 12
 
@@ -218,8 +220,5 @@ def cmd_evaluate(args) -> int:
     )
     if args.out:
         path = Path(args.out)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        tmp.write_text(json.dumps(summary, indent=2) + "\n")
-        tmp.replace(path)
+        atomic_write_text(path, json.dumps(summary, indent=2) + "\n")
     return 0

@@ -3,17 +3,14 @@
 from __future__ import annotations
 
 
-class SceneError(ValueError):
-    """A scene directory that cannot be loaded.
-
-    The message always names the file, the field (a JSON path such as
-    ``objects[2].initial_pose.q``) and the reason, so a user can fix the input.
+class FileFieldError(ValueError):
+    """Bad input in a file: the message names the file, the field and the reason.
 
     Attributes:
         file: The offending file.
-        field: The JSON path of the offending field, or ``"-"`` for the file as a whole.
+        field: The JSON path of the offending field (such as ``objects[2].initial_pose.q``),
+            or ``"-"`` for the file as a whole.
         reason: What is wrong.
-
     """
 
     def __init__(self, file: object, field: str, reason: str):
@@ -21,6 +18,10 @@ class SceneError(ValueError):
         self.field = field or "-"
         self.reason = reason
         super().__init__(f"{self.file}: {self.field}: {reason}")
+
+
+class SceneError(FileFieldError):
+    """A scene directory that cannot be loaded."""
 
 
 class SimulationBuildError(RuntimeError):

@@ -14,7 +14,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from datetime import datetime, timezone
 from importlib import resources
 from pathlib import Path
@@ -24,6 +23,8 @@ import jsonschema
 import numpy as np
 
 from simify_gym.codec import Arrangement
+from simify_gym.errors import FileFieldError
+from simify_gym.files import atomic_write_text, find_non_finite, json_path
 from simify_gym.geometry import quat_angle
 from simify_gym.scene_format import SceneSpec
 
@@ -33,24 +34,8 @@ _POSITION_TOL = 1e-5  # m: a replayed goal must land this close to the plan's
 _ANGLE_TOL = 1e-4  # rad
 
 
-class PlanError(ValueError):
-    """A plan that cannot be used.
-
-    The message names the file, the field (a JSON path such as ``objects[1].goal_pose.q``)
-    and the reason, like :class:`simify_gym.errors.SceneError`.
-
-    Attributes:
-        file: The plan file (``"<plan>"`` for a plan not read from or written to a file).
-        field: The JSON path of the offending field, or ``"-"`` for the plan as a whole.
-        reason: What is wrong.
-
-    """
-
-    def __init__(self, file: object, field: str, reason: str):
-        self.file = str(file)
-        self.field = field or "-"
-        self.reason = reason
-        super().__init__(f"{self.file}: {self.field}: {reason}")
+class PlanError(FileFieldError):
+    """A plan that cannot be used (names the plan file, the field and the reason)."""
 
 
 def schema() -> dict[str, Any]:
@@ -203,12 +188,14 @@ def validate_plan(plan: Any, plan_file: str | os.PathLike = _UNNAMED) -> None:
         PlanError: The first problem found, naming file, field and reason.
 
     """
-    _check_finite(plan, plan_file)
+    bad = find_non_finite(plan)
+    if bad is not None:
+        raise PlanError(plan_file, bad[0], f"number must be finite, got {bad[1]}")
     validator = jsonschema.Draft202012Validator(schema())
     errors = list(validator.iter_errors(plan))
     if errors:
         best = jsonschema.exceptions.best_match(errors)
-        raise PlanError(plan_file, _json_path(best.absolute_path), best.message)
+        raise PlanError(plan_file, json_path(best.absolute_path), best.message)
     names = [o["name"] for o in plan["objects"]]
     seen: dict[str, int] = {}
     for i, name in enumerate(names):
@@ -235,26 +222,6 @@ def validate_plan(plan: Any, plan_file: str | os.PathLike = _UNNAMED) -> None:
             )
 
 
-def _check_finite(data: Any, plan_file: object, path: tuple = ()) -> None:
-    # Python's json reads and writes NaN and Infinity, which are not JSON.
-    if isinstance(data, float) and not math.isfinite(data):
-        raise PlanError(plan_file, _json_path(path), f"number must be finite, got {data}")
-    if isinstance(data, dict):
-        for key, value in data.items():
-            _check_finite(value, plan_file, (*path, key))
-    elif isinstance(data, list):
-        for i, value in enumerate(data):
-            _check_finite(value, plan_file, (*path, i))
-
-
-def _json_path(path) -> str:
-    out = ""
-    for part in path:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
-    return out or "-"
-
-
-# ---------------------------------------------------------------------------- files
 def write_plan(path: str | os.PathLike, plan: dict[str, Any]) -> Path:
     """Validate a plan and write it atomically (a temporary file, then ``os.replace``).
 
@@ -275,18 +242,7 @@ def write_plan(path: str | os.PathLike, plan: dict[str, Any]) -> Path:
     data = _plain(plan)
     validate_plan(data, path)
     text = json.dumps(data, indent=2, allow_nan=False) + "\n"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return atomic_write_text(path, text)
 
 
 def load_plan(path: str | os.PathLike) -> dict[str, Any]:

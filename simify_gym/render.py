@@ -8,7 +8,6 @@ meshes, with equal axis scales, and saves a PNG atomically.
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +19,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
+from simify_gym.files import atomic_write
 from simify_gym.geometry import transform_points
 from simify_gym.scene_format import ObjectSpec, SceneSpec
 
@@ -269,15 +269,4 @@ def _shaded(polygons: np.ndarray, colours: Any, light: np.ndarray, zorder: int) 
 
 def _save_png(fig: Figure, path: Path) -> Path:
     """Save a figure as a PNG atomically: a temporary file beside ``path``, then a rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            fig.savefig(f, format="png")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return atomic_write(path, lambda f: fig.savefig(f, format="png"), binary=True)

@@ -20,6 +20,7 @@ import trimesh
 
 from simify_gym import meshes
 from simify_gym.errors import SceneError
+from simify_gym.files import find_non_finite, json_path
 
 FORMAT = "simify-scene/1"
 DOFS = ("x", "y", "z", "roll", "pitch", "yaw")
@@ -177,7 +178,9 @@ def load_scene(directory: str | Path) -> SceneSpec:
         raise SceneError(
             scene_file, "-", f"not valid JSON (line {exc.lineno}, column {exc.colno}): {exc.msg}"
         ) from exc
-    _check_finite(data, scene_file)
+    bad = find_non_finite(data)
+    if bad is not None:
+        raise SceneError(scene_file, bad[0], f"number must be finite, got {bad[1]}")
     _validate_schema(data, scene_file)
 
     objects = tuple(_load_object(obj, i, root, scene_file) for i, obj in enumerate(data["objects"]))
@@ -221,27 +224,7 @@ def _validate_schema(data: Any, scene_file: Path) -> None:
             names = [a[0] for a in alternatives]
             found = [n for n in names if n in best.instance]
             message = f"needs exactly one of {names}, found {found or 'none'}"
-        raise SceneError(scene_file, _json_path(best.absolute_path), message)
-
-
-def _check_finite(data: Any, scene_file: Path, path: tuple = ()) -> None:
-    # Python's json accepts NaN, Infinity and overflowing numbers such as 1e400; JSON Schema's
-    # range checks let NaN through, so reject every non-finite number here.
-    if isinstance(data, float) and not np.isfinite(data):
-        raise SceneError(scene_file, _json_path(path), f"number must be finite, got {data}")
-    if isinstance(data, dict):
-        for key, value in data.items():
-            _check_finite(value, scene_file, (*path, key))
-    elif isinstance(data, list):
-        for i, value in enumerate(data):
-            _check_finite(value, scene_file, (*path, i))
-
-
-def _json_path(path) -> str:
-    out = ""
-    for part in path:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
-    return out or "-"
+        raise SceneError(scene_file, json_path(best.absolute_path), message)
 
 
 def _load_object(obj: dict, index: int, root: Path, scene_file: Path) -> ObjectSpec:
