@@ -137,11 +137,15 @@ def cmd_optimize(args) -> int:
             goal_poses=info["goal_poses"].numpy()[0],
         )
         write_plan(out / "plan.json", plan)
+        fell = info["fell"].numpy()[0]
+        gone = [o.name for o, f in zip(env.scene_spec.dynamic, fell) if f]
         render_arrangement(
             env.scene_spec,
             info["final_poses"].numpy()[0],
             out / "arrangement.png",
-            title=f"{args.env_id}: best arrangement after settling",
+            title=f"{args.env_id}: best arrangement after settling"
+            + (f"\n(fell off the table: {', '.join(gone)})" if gone else ""),
+            hidden=fell,
         )
     finally:
         env.close()

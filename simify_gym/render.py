@@ -49,6 +49,7 @@ def render_arrangement(
     size: tuple[float, float] = (6.0, 5.0),
     legend: bool = True,
     dpi: int = 100,
+    hidden: Any = None,
 ) -> Path:
     """Draw one arrangement of a scene and save it as a PNG.
 
@@ -62,6 +63,8 @@ def render_arrangement(
         view: Camera ``(elevation, azimuth)`` in degrees.
         size: Figure size in inches.
         legend: Draw a small legend with the object names.
+        hidden: Optional ``(B,)`` booleans: dynamic bodies not to draw (e.g. ones that fell
+            off the table, whose poses lie far below it).
         dpi: Pixels per inch.
 
     Returns:
@@ -84,7 +87,8 @@ def render_arrangement(
     placed: list[tuple[ObjectSpec, np.ndarray]] = [
         (o, o.initial_pose.as_array()) for o in scene_spec.by_role("static")
     ]
-    placed += list(zip(dynamic, poses))
+    keep = np.ones(len(dynamic), dtype=bool) if hidden is None else ~_as_numpy(hidden).astype(bool)
+    placed += [(o, p) for o, p, k in zip(dynamic, poses, keep) if k]
     colours = {
         o.name: to_rgb(_PALETTE[i % len(_PALETTE)]) for i, o in enumerate(scene_spec.objects)
     }

@@ -317,3 +317,18 @@ def test_render_rejects_wrong_shapes(env, tmp_path):
     with pytest.raises(ValueError, match="NaN"):
         render_arrangement(env.scene_spec, np.full((3, 7), np.nan), tmp_path / "x.png")
     assert not (tmp_path / "x.png").exists()
+
+
+def test_render_can_hide_fallen_bodies(tmp_path):
+    import matplotlib.image as mpimg
+    import numpy as np
+
+    from simify_gym.builtin import builtin_scene_dir
+    from simify_gym.render import render_arrangement
+    from simify_gym.scene_format import load_scene
+
+    scene = load_scene(builtin_scene_dir("stacking"))
+    poses = np.array([o.initial_pose.as_array() for o in scene.dynamic])
+    shown = render_arrangement(scene, poses, tmp_path / "all.png")
+    hidden = render_arrangement(scene, poses, tmp_path / "some.png", hidden=[True, False, False])
+    assert not np.array_equal(mpimg.imread(shown), mpimg.imread(hidden))
