@@ -68,6 +68,12 @@ def cmd_optimize(args) -> int:
             f"simify: unknown optimizer {args.optimizer!r}; valid: {', '.join(optim.OPTIMIZERS)}"
         )
     out = Path(args.out or Path("results") / args.env_id)
+    if args.resume:
+        try:  # fail before building anything when there is nothing to resume
+            optim.load_checkpoint(out / "checkpoint.pkl")
+        except optim.CheckpointError as exc:
+            print(f"simify: cannot resume: {exc}", file=sys.stderr)
+            return 2
     start = time.perf_counter()
     env = make_env(
         args.env_id,
@@ -87,18 +93,25 @@ def cmd_optimize(args) -> int:
             key_indices=env.order_key_indices,
             **params,
         )
-        result = optim.run(
-            env,
-            optimizer,
-            args.generations,
-            out,
-            seed=args.seed,
-            validation_candidates=args.validation_candidates,
-            validation_repeats=args.validation_repeats,
-            validate_results=not args.no_validation,
-            resume=args.resume,
-            progress=not args.quiet,
-        )
+        try:
+            result = optim.run(
+                env,
+                optimizer,
+                args.generations,
+                out,
+                seed=args.seed,
+                validation_candidates=args.validation_candidates,
+                validation_repeats=args.validation_repeats,
+                validate_results=not args.no_validation,
+                resume=args.resume,
+                progress=not args.quiet,
+            )
+        except (optim.CheckpointError, ValueError) as exc:
+            if not args.resume:
+                raise
+            # A checkpoint of another run (seed, optimizer, population) is refused, not mixed in.
+            print(f"simify: cannot resume: {exc}", file=sys.stderr)
+            return 2
         # One noise-free rollout of the winner: the settled picture and the resolved goals.
         noise = env.placement_noise, env.rotation_noise
         env.placement_noise = env.rotation_noise = 0.0

@@ -116,3 +116,16 @@ def test_evaluate_reports_a_broken_plan(tmp_path, capsys):
     plan.write_text("{not json")
     assert main(["evaluate", str(plan)]) == 2
     assert "plan.json" in capsys.readouterr().err
+
+
+def test_resume_without_or_with_a_broken_checkpoint_fails_clearly(tmp_path, capsys):
+    out = tmp_path / "run"
+    args = ["optimize", "Simify-Cantilever", "--num-envs", "4", "--generations", "1"]
+    args += ["--workers", "1", "--out", str(out), "--quiet", "--resume"]
+    assert main(args) == 2
+    assert "checkpoint.pkl: file does not exist" in capsys.readouterr().err
+    out.mkdir()
+    (out / "checkpoint.pkl").write_bytes(b"not a pickle")
+    assert main(args) == 2
+    assert "cannot resume" in capsys.readouterr().err
+    assert (out / "checkpoint.pkl").read_bytes() == b"not a pickle"  # left as it was
