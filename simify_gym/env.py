@@ -336,14 +336,10 @@ class ArrangementEnv(BaseEnv):
             self._heights,
         )
 
-    def settle_dict(self) -> dict:
-        """The settle parameters as a plain dict (for plans and workers)."""
-        return asdict(self.settle)
-
     def worker_kwargs(self) -> dict:
         """Keyword arguments that rebuild this env's physics in another process."""
         return {
-            "settle": self.settle_dict(),
+            "settle": asdict(self.settle),
             "sim_freq": self.sim_freq,
             "sim_config": self.user_sim_config,
             "height_mode": self.height_mode,

@@ -40,17 +40,19 @@ class BodyStates(ABC):
     def begin_episodes(self) -> None:
         """Forget everything the engine remembers from earlier episodes (a no-op by default)."""
 
-    def sleep(self, env_idx: np.ndarray) -> bool:
-        """Freeze every body of the given copies until something touches or moves them.
-
-        Returns:
-            Whether the backend supports it (the CPU does; the GPU's batched API does not, so
-            there settled copies keep simulating in lockstep).
-        """
-        return False
+    def sleep(self, env_idx: np.ndarray) -> None:
+        """Freeze every body of the given copies until something touches or moves them."""
+        env_idx = np.asarray(env_idx, dtype=np.int64)
+        self.sleep_bodies(
+            np.repeat(env_idx, self.num_bodies), np.tile(np.arange(self.num_bodies), env_idx.size)
+        )
 
     def sleep_bodies(self, env_idx: np.ndarray, body_idx: np.ndarray) -> None:
-        """Put single bodies ``(env_idx[i], body_idx[i])`` to sleep where supported."""
+        """Put single bodies ``(env_idx[i], body_idx[i])`` to sleep where supported.
+
+        A no-op by default: the GPU's batched API has no per-body sleep, so there finished
+        copies keep simulating (their final poses are taken when they finish all the same).
+        """
 
 
 class CpuBodies(BodyStates):
@@ -143,15 +145,8 @@ class CpuBodies(BodyStates):
         for e, b in zip(env_idx.tolist(), body_idx.tolist()):
             self.components[e][b].wake_up()
 
-    def sleep(self, env_idx):
-        """Put the copies' bodies to sleep: PhysX then skips them until they are woken."""
-        for e in np.asarray(env_idx, dtype=np.int64).tolist():
-            for body in self.components[e]:
-                body.put_to_sleep()
-        return True
-
     def sleep_bodies(self, env_idx, body_idx):
-        """Put single bodies to sleep (a body that is touched or teleported wakes up)."""
+        """Put bodies to sleep: PhysX skips them until they are touched or teleported."""
         for e, b in zip(np.asarray(env_idx).tolist(), np.asarray(body_idx).tolist()):
             self.components[e][b].put_to_sleep()
 
