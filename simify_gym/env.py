@@ -22,6 +22,7 @@ from mani_skill.envs.sapien_env import BaseEnv
 from simify_gym.codec import Arrangement, ArrangementCodec
 from simify_gym.geometry import quat_multiply, small_rotation_quat
 from simify_gym.heights import DropHeights
+from simify_gym.penetration import PenetrationCheck
 from simify_gym.rollout import EpisodeResult, SettleConfig, run_episodes
 from simify_gym.scene_format import SceneSpec, load_scene
 from simify_gym.sim.bodies import CpuBodies, GpuBodies
@@ -65,6 +66,10 @@ class ArrangementEnv(BaseEnv):
         drop_gap: ``(low, high)`` range of that gap in drop mode (m).
         sim_freq: Physics steps per simulated second (60 Hz: measured here to settle the
             built-in scenes like 100 Hz, nearly twice as fast).
+        max_penetration: A placement whose noisy pose starts deeper than this (m) inside the
+            table or a body already in the copy fails the episode, as no robot could put it
+            there (the paper's encoding lets objects be placed inside others, which PhysX then
+            pushes apart). ``None`` turns the check off.
         **kwargs: Passed to ManiSkill's ``BaseEnv`` (e.g. ``sim_config``).
 
     """
@@ -87,6 +92,7 @@ class ArrangementEnv(BaseEnv):
         height_mode: str = "absolute",
         drop_gap: tuple[float, float] = (0.002, 0.05),
         sim_freq: int = 60,
+        max_penetration: float | None = 0.02,
         **kwargs: Any,
     ):
         if int(num_envs) != num_envs or num_envs < 1:
@@ -99,6 +105,12 @@ class ArrangementEnv(BaseEnv):
         self.height_mode = height_mode
         self.drop_gap = tuple(float(v) for v in drop_gap)
         self._heights = DropHeights(self.scene_spec) if height_mode == "drop" else None
+        self.max_penetration = None if max_penetration is None else float(max_penetration)
+        self._penetration = (
+            None
+            if max_penetration is None
+            else PenetrationCheck(self.scene_spec, self.max_penetration)
+        )
         self.layout = CopyLayout.for_scene(self.scene_spec)
         noise = self.scene_spec.placement_noise
         self.placement_noise = float(
@@ -245,8 +257,9 @@ class ArrangementEnv(BaseEnv):
         Returns:
             ``obs, reward, terminated, truncated, info``: reward ``(num_envs,)``; terminated is
             all True (every episode is one step); info holds ``task_score`` (%), ``settled``,
-            ``failed``, ``fell``, ``final_poses``, ``order`` and ``goal_poses`` (with noise,
-            heights resolved: what a robot would execute).
+            ``failed``, ``rejected`` (failed because a placement started inside a body),
+            ``fell``, ``final_poses``, ``order`` and ``goal_poses`` (with noise, heights
+            resolved: what a robot would execute).
 
         Raises:
             ValueError: Wrong shape, or NaN / infinite entries.
@@ -268,6 +281,7 @@ class ArrangementEnv(BaseEnv):
             "task_score": tensor(self.task.score(result.reward)),
             "settled": tensor(result.settled, torch.bool),
             "failed": tensor(result.failed, torch.bool),
+            "rejected": tensor(result.rejected, torch.bool),
             "fell": tensor(result.fell, torch.bool),
             "final_poses": tensor(result.final_poses),
             "order": tensor(arrangement.order, torch.int64),
@@ -334,6 +348,7 @@ class ArrangementEnv(BaseEnv):
             self.settle,
             self.sim_freq,
             self._heights,
+            self._penetration,
         )
 
     def worker_kwargs(self) -> dict:
@@ -345,6 +360,7 @@ class ArrangementEnv(BaseEnv):
             "height_mode": self.height_mode,
             "max_copies": self.max_copies,
             "drop_gap": self.drop_gap,
+            "max_penetration": self.max_penetration,
         }
 
     def close(self):

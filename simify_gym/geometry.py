@@ -69,7 +69,8 @@ def transform_points(poses: np.ndarray, points: np.ndarray) -> np.ndarray:
 
     """
     rot = quat_to_matrix(poses[..., 3:])
-    return np.einsum("...ij,...vj->...vi", rot, points) + poses[..., None, :3]
+    # matmul broadcasts like the einsum it replaces ("...ij,...vj->...vi") at a fraction of its cost
+    return np.asarray(points) @ np.swapaxes(rot, -1, -2) + poses[..., None, :3]
 
 
 def quat_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:

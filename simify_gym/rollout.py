@@ -4,7 +4,9 @@ One episode: every dynamic body back to its start (movable ones parked), then ea
 object in the given order is teleported to its (noisy) goal pose and the copy is simulated until
 every placed body rests (velocity thresholds after a minimum number of steps) or a step cap is
 hit. Bodies that leave the table are frozen where they fell; a copy whose bodies move
-impossibly fast or become non-finite has blown up: it is cleared and flagged, the others go on.
+impossibly fast or become non-finite has blown up, and a placement that starts inside another
+body is rejected (see :mod:`simify_gym.penetration`): such a copy is cleared and flagged as
+failed, the others go on.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from simify_gym.heights import DropHeights
+from simify_gym.penetration import PenetrationCheck
 from simify_gym.sim.bodies import BodyStates
 from simify_gym.sim.build import CopyLayout
 from simify_gym.tasks import SettledScene, Task
@@ -70,6 +73,7 @@ class EpisodeResult:
     fell: np.ndarray
     goals: np.ndarray
     sim_steps: int
+    rejected: np.ndarray
 
 
 def run_episodes(
@@ -83,6 +87,7 @@ def run_episodes(
     config: SettleConfig,
     sim_freq: float,
     heights: DropHeights | None = None,
+    penetration: PenetrationCheck | None = None,
 ) -> EpisodeResult:
     """Run E place-then-settle episodes on C simulated copies (E may exceed C).
 
@@ -104,6 +109,8 @@ def run_episodes(
         sim_freq: Physics steps per simulated second.
         heights: With drop heights, each goal's z is a gap above the surface under it, turned
             into an absolute height when the object is placed.
+        penetration: Where given, a placement starting deeper inside a body than its tolerance
+            fails the episode (``rejected`` and ``failed``).
 
     Returns:
         Rewards, flags and final poses per episode.
@@ -118,6 +125,7 @@ def run_episodes(
     final = np.zeros((e, b, 7))
     fell = np.zeros((e, b), dtype=bool)
     failed = np.zeros(e, dtype=bool)
+    rejected = np.zeros(e, dtype=bool)
     settled = np.ones(e, dtype=bool)
     # Per copy: the running episode (-1: idle) and where it stands.
     episode = np.full(c, -1, dtype=np.int64)
@@ -125,6 +133,7 @@ def run_episodes(
     placed = np.zeros(c, dtype=np.int64)
     since = np.zeros(c, dtype=np.int64)
     poses = np.tile(initial, (c, 1, 1))
+    refused = np.zeros(c, dtype=bool)  # the copy's last placement was rejected
     steps = 0
     waiting = 0  # next episode to start
 
@@ -135,7 +144,13 @@ def run_episodes(
             goals[eps, which, 2] = heights.resolve(
                 which, goals[eps, which], poses[copies], active[copies]
             )
-        bodies.teleport(copies, which, goals[eps, which])
+        target = goals[eps, which]
+        if penetration is not None:
+            bad = penetration.rejects(which, target, poses[copies], active[copies])
+            rejected[eps[bad]] = True
+            refused[copies[bad]] = True  # ends the episode at the next check
+            copies, which, target = copies[~bad], which[~bad], target[~bad]
+        bodies.teleport(copies, which, target)
         active[copies, which] = True
         placed[copies] += 1
         since[copies] = steps
@@ -175,7 +190,8 @@ def run_episodes(
         blown = active & (
             ~finite | (lin_speed > config.blowup_lin_vel) | (ang_speed > config.blowup_ang_vel)
         )
-        broken = blown.any(-1) & busy
+        broken = (blown.any(-1) | refused) & busy
+        refused[broken] = False
         if broken.any():
             # Stop the wild bodies now; the copy takes its next episode at the end of this round.
             failed[episode[broken]] = True
@@ -217,7 +233,7 @@ def run_episodes(
     reward = np.asarray(task.reward(SettledScene(poses=final, fell=fell)), dtype=np.float64)
     failed |= ~np.isfinite(reward)
     reward = np.where(failed, task.min_reward, reward)
-    return EpisodeResult(reward, settled & ~failed, failed, final, fell, goals, steps)
+    return EpisodeResult(reward, settled & ~failed, failed, final, fell, goals, steps, rejected)
 
 
 def _clear(bodies: BodyStates, envs: np.ndarray, initial: np.ndarray, b: int) -> None:

@@ -98,6 +98,7 @@ class WorkerPool:
             fell=np.concatenate([p.fell for p in parts]),
             goals=np.concatenate([p.goals for p in parts]),
             sim_steps=max(p.sim_steps for p in parts),
+            rejected=np.concatenate([p.rejected for p in parts]),
         )
 
     def close(self) -> None:
