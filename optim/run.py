@@ -110,10 +110,11 @@ def run(
 
     Each generation resets the env with :func:`generation_seed`, asks the optimizer for a
     population, evaluates it (one rollout per candidate), tells the rewards, appends a history
-    row and saves ``checkpoint.pkl`` and ``history.csv``. The ``validation_candidates`` best
-    distinct candidates seen over all generations (by single-rollout reward) are kept; at the
-    end each is re-evaluated ``validation_repeats`` times and the best mean wins. With
-    ``validate_results=False`` the best single-rollout candidate is returned as is.
+    row and saves ``checkpoint.pkl`` and ``history.csv``. The final candidates — the
+    ``validation_candidates`` best distinct candidates of the last generation, by single-rollout
+    reward — are kept; at the end each is re-evaluated ``validation_repeats`` times and the best
+    mean wins. With ``validate_results=False`` the best single-rollout candidate of the last
+    generation is returned as is.
 
     Args:
         env: A batched env (see :mod:`optim.evaluate`) whose action size is ``optimizer.dim``.
@@ -318,23 +319,21 @@ def _update_pool(
     rewards: np.ndarray,
     size: int,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The ``size`` best distinct candidates of the pool and a new population.
+    """The ``size`` best distinct candidates of the newest population (the paper's "final
+    candidates"); the previous pool is replaced.
 
-    NaN rewards rank as ``-inf``. A candidate already in the pool keeps its first reward;
-    ties keep the older candidate first.
+    A pool that kept the best single rollouts of *all* generations would be filled by the first
+    generation's luck: a saturating reward (Dominoes) gives many candidates the maximum once,
+    and later, robust candidates could never displace them. The search itself re-evaluates its
+    elites every generation, so the last population holds what survived repeated noisy trials.
+    NaN rewards rank as ``-inf``; ties keep population order (the elites come first).
     """
-    xs = np.concatenate([pool_x, population])
-    rs = np.concatenate([pool_r, np.where(np.isnan(rewards), -np.inf, rewards)])
-    seen: set[bytes] = set()
-    keep = []
-    for i, x in enumerate(xs):
-        key = np.ascontiguousarray(x).tobytes()
-        if key not in seen:
-            seen.add(key)
-            keep.append(i)
-    keep = np.asarray(keep)
+    del pool_x, pool_r  # replaced, not merged
+    rs = np.where(np.isnan(rewards), -np.inf, rewards)
+    _, first = np.unique(np.ascontiguousarray(population), axis=0, return_index=True)
+    keep = np.sort(first)
     order = keep[np.argsort(-rs[keep], kind="stable")][:size]
-    return xs[order].copy(), rs[order].copy()
+    return population[order].copy(), rs[order].copy()
 
 
 def _history_row(

@@ -302,7 +302,7 @@ def test_run_improves_on_synthetic_task(tmp_path):
 def test_noval_picks_best_single_rollout(tmp_path):
     result = make_run(tmp_path, "a", 3, validate_results=False)
     assert result.validation is None and np.isnan(result.reward_std)
-    assert result.best_reward == result.history[-1]["best_reward"]
+    assert result.best_reward == result.history[-1]["gen_best"]  # of the final population
     summary = json.loads((tmp_path / "a" / "run.json").read_text())
     assert summary["expected_reward"]["validated"] is False
     assert summary["expected_reward"]["std"] is None  # strict JSON, no NaN
