@@ -161,7 +161,7 @@ def cantilever() -> BuiltinScene:
 
 
 def dominoes() -> BuiltinScene:
-    """Knock over a bottom-heavy tea bottle with a tall bottle and a heavy tin can.
+    """Knock over a full tea bottle with a tall bottle and a heavy tin can.
 
     Free: order, x, y, z of both movable objects inside a 70 x 10 x 70 cm box. A static pile
     of books with one leaning book makes a ramp down towards the target; the can lies on its
@@ -203,9 +203,11 @@ def dominoes() -> BuiltinScene:
             [0.56, 0.0, 0.10],
             mass=0.5,
             friction=0.5,
-            center_of_mass=[0.0, 0.0, -0.05],
+            # Full of tea: the centre of mass sits a little below half the height (8.5 cm
+            # of 20 cm; the empty neck and shoulder hold no liquid).
+            center_of_mass=[0.0, 0.0, -0.015],
             parts=shapes.convex_parts,
-            description="bottom-heavy tea bottle, the target",
+            description="full tea bottle, the target",
         ),
         BuiltinObject(
             "tall_bottle",
@@ -234,8 +236,8 @@ def dominoes() -> BuiltinScene:
         "bounds": {"x": [0.0, 0.70], "y": [-0.05, 0.05], "z": [0.02, 0.70]},
         "fixed": {},
         "params": {},
-        # A toppled target lies on its side: its centre of mass (5 cm up, 3 cm radius) moves
-        # about 8 cm. Moving it that far counts as knocking it over (100 %).
+        # A toppled target lies on its side: its centre of mass (8.5 cm up, 3 cm radius) moves
+        # about 12 cm. Moving it 8 cm counts as knocking it over (100 %).
         "score_range": [0.0, 0.08],
     }
     return BuiltinScene("dominoes", objects, task)
