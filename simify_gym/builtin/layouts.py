@@ -155,7 +155,11 @@ def cantilever() -> BuiltinScene:
         "bounds": {"y": [-0.10, 0.40], "z": [0.20, 0.45], "yaw": [-math.pi, math.pi]},
         "fixed": {"x": 0.0, "roll": 0.0, "pitch": 0.0},
         "params": {"support": "support_box", "edge": "+y", "touch_tolerance": 0.005},
-        "score_range": [0.0, round(float(paper_box.extents.max()), 4)],
+        # Objects are placed one at a time and each must settle, so whatever comes first
+        # rests on the support on its own: the box's centre stays over the support (reach at
+        # most half its length), and a box laid on the bottle first reaches less. Half the
+        # box's length is the most any arrangement can reach: 100 %.
+        "score_range": [0.0, round(float(paper_box.extents.max()) / 2, 4)],
     }
     return BuiltinScene("cantilever", objects, task)
 
