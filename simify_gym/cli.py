@@ -136,7 +136,19 @@ def build_parser() -> argparse.ArgumentParser:
     from simify_gym.cli_optimize import add_commands
 
     add_commands(sub)
+    for plugin in _plugins():
+        plugin(sub)
     return parser
+
+
+def _plugins():
+    """Sub-commands of the other packages (``real2sim``, ``robot``), found as entry points of
+    the ``simify.commands`` group: simify_gym may not import them (see DESIGN.md's layout).
+    """
+    from importlib.metadata import entry_points
+
+    for point in sorted(entry_points(group="simify.commands"), key=lambda p: p.name):
+        yield point.load()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -11,7 +11,7 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +27,7 @@ def write_scene_dir(
     meshes: Mapping[str, trimesh.Trimesh],
     parts: Mapping[str, Sequence[trimesh.Trimesh]] | None = None,
     overwrite: bool = True,
+    extra: Callable[[Path], None] | None = None,
 ) -> Path:
     """Write ``scene.json`` and its mesh files as a scene directory.
 
@@ -37,6 +38,8 @@ def write_scene_dir(
         meshes: Visual meshes by file name (in the object's own frame).
         parts: Convex collision parts by file name, written as one OBJ with a group per part.
         overwrite: Replace an existing folder (else raise ``FileExistsError``).
+        extra: Called with the temporary folder to add more files (a report, stage outputs)
+            that then appear atomically with the scene.
 
     Returns:
         The scene folder.
@@ -59,6 +62,8 @@ def write_scene_dir(
                 group.add_geometry(part, geom_name=f"part_{i}")
             group.export(tmp / name)
         (tmp / "scene.json").write_text(json.dumps(scene, indent=2) + "\n")
+        if extra is not None:
+            extra(tmp)
         try:
             load_scene(tmp)  # refuse to write what the loader would refuse to read
         except SceneError as exc:
