@@ -148,7 +148,10 @@ def _plugins():
     from importlib.metadata import entry_points
 
     for point in sorted(entry_points(group="simify.commands"), key=lambda p: p.name):
-        yield point.load()
+        try:
+            yield point.load()
+        except Exception as exc:  # one broken package must not take every command down
+            print(f"simify: the '{point.name}' commands are unavailable: {exc}", file=sys.stderr)
 
 
 def main(argv: list[str] | None = None) -> int:
