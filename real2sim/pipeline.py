@@ -1,0 +1,291 @@
+"""RGB-D -> scene directory: segmentation, completion, registration, physics, export.
+
+Each stage is a registered backend (see ``real2sim.segmentation``, ``real2sim.completion``),
+and each writes what it made under ``stages/`` in the output folder: the masks, every object's
+partial cloud, every completed mesh, the physics. The scene, the report and the stage outputs
+are assembled in a temporary folder and appear together, or not at all.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import trimesh
+
+from real2sim import report
+from real2sim.completion import Completion, make_completer
+from real2sim.export import ExportObject, export_scene, table_block
+from real2sim.frames import Real2SimError, RGBDFrame
+from real2sim.inputs import load_input
+from real2sim.observations import Segmentation
+from real2sim.physics import PhysicalProperties, PhysicsConfig, physical_properties
+from real2sim.refine import refine_pose
+from real2sim.roles import Roles, TaskObject, default_task
+from real2sim.segmentation import make_segmenter
+
+
+@dataclass
+class Real2SimConfig:
+    """What to run.
+
+    Attributes:
+        task: ``stacking``, ``cantilever`` or ``dominoes``.
+        segmenter: Segmentation backend and its settings.
+        completer: Completion backend and its settings.
+        refine: Refine each mesh's pose by ICP against its partial cloud.
+        physics: Mass, friction and collision-part settings.
+        roles: Object roles and task overrides (roles.json).
+        name: Scene name (default: the output folder's name).
+    """
+
+    task: str = "stacking"
+    segmenter: str = "geometric"
+    segmenter_config: dict[str, Any] = field(default_factory=dict)
+    completer: str = "geometric"
+    completer_config: dict[str, Any] = field(default_factory=dict)
+    refine: bool = True
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+    roles: Roles = field(default_factory=Roles)
+    name: str | None = None
+
+
+@dataclass
+class ObjectResult:
+    """Everything the pipeline made of one object."""
+
+    number: int
+    name: str
+    role: str
+    points: np.ndarray
+    completion: Completion
+    mesh: trimesh.Trimesh
+    fitness: float
+    rmse: float
+    physics: PhysicalProperties
+
+
+@dataclass
+class Real2SimResult:
+    """The scene folder and what went into it."""
+
+    scene_dir: Path
+    segmentation: Segmentation
+    objects: list[ObjectResult]
+    task: dict
+    seconds: dict[str, float]
+
+
+def safe_name(text: str, taken: set[str]) -> str:
+    """A scene-file name (``[A-Za-z0-9_-]+``) made unique against ``taken``."""
+    base = re.sub(r"[^A-Za-z0-9_\-]+", "_", text).strip("_") or "object"
+    name, i = base, 2
+    while name in taken:
+        name, i = f"{base}_{i}", i + 1
+    taken.add(name)
+    return name
+
+
+def run_real2sim(
+    frames: list[RGBDFrame] | str | Path,
+    out_dir: str | Path,
+    config: Real2SimConfig | None = None,
+    *,
+    overwrite: bool = False,
+    log: Callable[[str], None] | None = print,
+) -> Real2SimResult:
+    """Turn RGB-D frames (or an input folder) into a scene directory.
+
+    Args:
+        frames: The frames, or an input folder (see :func:`real2sim.inputs.load_input`).
+        out_dir: The scene folder to write (scene.json, meshes, ``report/``, ``stages/``).
+        config: What to run.
+        overwrite: Replace an existing folder.
+        log: Progress lines go here (None: quiet).
+
+    Returns:
+        The result; the scene loads with ``gym.make("Simify-Scene", scene=out_dir)``.
+
+    Raises:
+        Real2SimError: Bad input, no table, no object, an object that cannot be meshed or
+            roles that do not fit the task; nothing is written.
+        FileExistsError: ``out_dir`` exists and ``overwrite`` is false.
+    """
+    config = config or Real2SimConfig()
+    say = log or (lambda _: None)
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not overwrite:
+        raise FileExistsError(f"{out_dir}: exists; pass overwrite=True (--overwrite) to replace")
+    # completion, registration and physics are summed over objects (they run in parallel);
+    # objects_wall is their wall time, total the whole run's.
+    seconds: dict[str, float] = {}
+    begin = time.perf_counter()
+    source = None
+    if not isinstance(frames, list):
+        source = str(frames)
+        frames = load_input(frames)
+
+    start = time.perf_counter()
+    segmentation = make_segmenter(config.segmenter, **config.segmenter_config).segment(frames)
+    seconds["segmentation"] = time.perf_counter() - start
+    count = len(segmentation.objects)
+    say(f"segmentation ({config.segmenter}): {count} objects in {seconds['segmentation']:.1f} s")
+    for line in segmentation.skipped:
+        say(f"  skipped: {line}")
+    config.roles.check(count)
+    seg_objects = segmentation.objects
+
+    completer = make_completer(config.completer, **config.completer_config)
+    taken: set[str] = set()
+    names = [safe_name(config.roles.names.get(o.number) or o.label, taken) for o in seg_objects]
+
+    def reconstruct(k: int) -> tuple[ObjectResult, tuple[float, float, float]]:
+        obs, name = seg_objects[k], names[k]
+        t0 = time.perf_counter()
+        completion = completer.complete(obs, segmentation.frames)
+        t1 = time.perf_counter()
+        mesh, fitness, rmse = completion.mesh, float("nan"), float("nan")
+        if config.refine:
+            mesh, fitness, rmse = refine_pose(completion.mesh, obs.points)
+        t2 = time.perf_counter()
+        physics = physical_properties(mesh, name, obs.number, config.physics)
+        t3 = time.perf_counter()
+        role = config.roles.role(obs.number)
+        result = ObjectResult(
+            obs.number, name, role, obs.points, completion, mesh, fitness, rmse, physics
+        )
+        return result, (t1 - t0, t2 - t1, t3 - t2)
+
+    # Objects are independent, and CoACD and open3d release the GIL: one thread per core.
+    objects: list[ObjectResult] = []
+    seconds.update(completion=0.0, registration=0.0, physics=0.0)
+    start = time.perf_counter()
+    workers = max(1, min(len(seg_objects), os.cpu_count() or 1))
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        for obj, (tc, tr, tp) in pool.map(reconstruct, range(len(seg_objects))):
+            objects.append(obj)
+            seconds["completion"] += tc
+            seconds["registration"] += tr
+            seconds["physics"] += tp
+            size = " x ".join(f"{v * 100:.1f}" for v in obj.mesh.extents)
+            say(
+                f"  {obj.number}: {obj.name} ({obj.role}) {obj.completion.fit}, {size} cm,"
+                f" {obj.physics.mass:.3f} kg, {len(obj.physics.collision.parts)} parts,"
+                f" residual {obj.completion.residual * 1000:.1f} mm ({tc + tr + tp:.1f} s)"
+            )
+    seconds["objects_wall"] = time.perf_counter() - start
+
+    task = default_task(
+        config.task, [TaskObject(o.name, o.role, o.mesh) for o in objects], config.roles
+    )
+    exports = [
+        ExportObject(
+            number=o.number,
+            name=o.name,
+            role=o.role,
+            mesh=o.mesh,
+            parts=list(o.physics.collision.parts),
+            mass=o.physics.mass,
+            friction=o.physics.friction,
+            restitution=o.physics.restitution,
+            description=f"object {o.number}, reconstructed ({o.completion.fit})",
+            provenance={"fit": o.completion.fit, "residual_m": o.completion.residual},
+        )
+        for o in objects
+    ]
+    provenance = {
+        "input": source,
+        "backends": {
+            "segmentation": config.segmenter,
+            "completion": config.completer,
+            "registration": "icp refinement" if config.refine else "none",
+            "collision": config.physics.decomposition,
+        },
+        "objects": {o.name: {"number": o.number, "fit": o.completion.fit} for o in objects},
+    }
+    result = Real2SimResult(out_dir, segmentation, objects, task, seconds)
+
+    def extra(folder: Path) -> None:
+        _write_stages(folder / "stages", result)
+        report.write_report(folder / "report", result)
+
+    start = time.perf_counter()
+    export_scene(
+        out_dir,
+        exports,
+        task,
+        table_block(exports, segmentation.table_extent),
+        name=config.name or out_dir.name,
+        provenance=provenance,
+        extra=extra,
+        overwrite=overwrite,
+    )
+    seconds["export"] = time.perf_counter() - start
+    seconds["total"] = time.perf_counter() - begin
+    say(f"wrote {out_dir} ({seconds['total']:.1f} s)")
+    return result
+
+
+def _write_stages(folder: Path, result: Real2SimResult) -> None:
+    """Every stage's output, so a stage can be inspected, rerun or swapped on its own."""
+    folder.mkdir(parents=True)
+    seg = result.segmentation
+    np.savez_compressed(
+        folder / "segmentation.npz",
+        **{
+            f"masks_view{v}": np.stack([o.masks[v] for o in seg.objects])
+            for v in range(len(seg.frames))
+        },
+        numbers=np.array([o.number for o in seg.objects]),
+        table_extent=seg.table_extent,
+        camera_poses=np.stack([f.camera_pose for f in seg.frames]),
+    )
+    for obj in result.objects:
+        trimesh.PointCloud(obj.points).export(folder / f"object_{obj.number}_points.ply")
+        obj.mesh.export(folder / f"object_{obj.number}_mesh.obj")
+    summary = {
+        "segmentation": {"backend": seg.backend, "skipped": seg.skipped},
+        "objects": [object_summary(o) for o in result.objects],
+        "seconds": result.seconds,
+    }
+    (folder / "stages.json").write_text(json.dumps(summary, indent=2) + "\n")
+
+
+def object_summary(obj: ObjectResult) -> dict[str, Any]:
+    """Per-object numbers for the report and the stage summary."""
+    return {
+        "number": obj.number,
+        "name": obj.name,
+        "role": obj.role,
+        "points": int(len(obj.points)),
+        "fit": obj.completion.fit,
+        "residual_m": float(obj.completion.residual),
+        "watertight": bool(obj.mesh.is_watertight),
+        "size_m": [round(float(v), 4) for v in obj.mesh.extents],
+        "icp_fitness": None if np.isnan(obj.fitness) else round(obj.fitness, 4),
+        "icp_rmse_m": None if np.isnan(obj.rmse) else round(obj.rmse, 5),
+        "mass_kg": round(float(obj.physics.mass), 4),
+        "volume_source": obj.physics.volume_source,
+        "parts": len(obj.physics.collision.parts),
+        "collision": obj.physics.collision.method,
+        "notes": [*obj.completion.notes, *obj.physics.notes],
+    }
+
+
+__all__ = [
+    "ObjectResult",
+    "Real2SimConfig",
+    "Real2SimError",
+    "Real2SimResult",
+    "object_summary",
+    "run_real2sim",
+    "safe_name",
+]
