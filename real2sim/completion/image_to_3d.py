@@ -35,8 +35,8 @@ from real2sim.frames import RGBDFrame
 from real2sim.observations import ObjectObservation
 
 _HY3DGEN_HINT = (
-    "install Tencent's Hunyuan3D-2 code (the 'hy3dgen' package, "
-    "github.com/Tencent/Hunyuan3D-2) and its dependencies (torch, diffusers)"
+    "install the extra: pip install 'simify[image-to-3d]' (Tencent's Hunyuan3D-2 code, the "
+    "'hy3dgen' package, github.com/Tencent/Hunyuan3D-2, and diffusers)"
 )
 #: Height (m) under which a registered mesh's bottom is snapped onto the table.
 _SNAP = 0.03
@@ -176,7 +176,7 @@ class ImageTo3DCompleter(Completer):
         if self.inpaint_model_path is None:
             return None
         if self._inpaint is None:
-            diffusers = _import("diffusers", "install the 'diffusers' package (and torch)")
+            diffusers = _import("diffusers", "pip install 'simify[image-to-3d]' (diffusers)")
             path = _local_path(self.inpaint_model_path, "inpaint_model_path")
             pipeline = diffusers.AutoPipelineForInpainting.from_pretrained(str(path))
             self._inpaint = pipeline.to(self.device)
