@@ -60,7 +60,7 @@ def _pad_planes(bodies: list[np.ndarray]) -> np.ndarray:
 
 
 def _samples(obj: ObjectSpec, count: int) -> np.ndarray:
-    points, _ = trimesh.sample.sample_surface_even(obj.visual, count, seed=0)
+    points, _ = trimesh.sample.sample_surface(obj.visual, count, seed=0)
     return np.asarray(points, dtype=np.float64)
 
 

@@ -1,0 +1,373 @@
+"""The driver interface: one API for the simulated arm, the dry run and the real Franka.
+
+A driver is started on a scene with the arm's start joint positions, then executes the segments
+of a plan one by one (:meth:`Driver.execute`); each returns a :class:`SegmentResult` that says
+whether the segment ran to its end, was stopped by its force guard, or failed and why. This
+module also holds what the drivers share: the Panda's joint limits (read from the URDF that
+ships inside mani-skill), a segment checker and the resampling of a timed trajectory to a
+driver's control period.
+"""
+
+from __future__ import annotations
+
+import abc
+import functools
+import xml.etree.ElementTree as ET
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from robot.trajectory import GRIPPER_OPEN, PANDA_DOF, SEGMENTS, Segment, TimedTrajectory
+
+#: The plan stage each motion segment belongs to (a failure is reported as this stage).
+SEGMENT_STAGE = {
+    "approach": "grasp",
+    "grasp": "grasp",
+    "lift": "transfer",
+    "transfer": "transfer",
+    "pre_place": "placement",
+    "descent": "placement",
+    "release": "placement",
+    "retreat": "placement",
+}
+#: Outcomes of a segment.
+STATUSES = ("reached", "stopped", "error")
+PANDA_URDF = "assets/robots/panda/panda_v2.urdf"  # inside the mani_skill package
+ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, PANDA_DOF + 1))
+
+
+class DriverError(RuntimeError):
+    """A driver cannot do what was asked (bad state, bad arguments)."""
+
+
+class DriverUnavailable(DriverError):
+    """A driver's optional dependency is missing; the message names the extra to install."""
+
+
+@dataclass
+class SegmentResult:
+    """What happened when a segment was executed.
+
+    Attributes:
+        segment: The segment's name.
+        status: ``"reached"`` (ran to its end), ``"stopped"`` (its force guard fired: contact
+            reached; the arm holds where it stopped) or ``"error"`` (see ``reason``).
+        qpos: ``(7,)`` measured joint positions at the end (rad).
+        max_force: Largest measured contact force on the hand and fingers during the segment
+            (N), with the force at the segment's start subtracted, as a wrist sensor is zeroed
+            before a guarded move; 0 where nothing is measured (dry run).
+        gripper: Measured gripper opening at the end (m), None where unknown.
+        reason: Why it stopped or failed (empty when it simply reached its end).
+        time: Seconds of motion executed (simulated or real).
+        progress: Fraction of the trajectory's duration executed (1 when it ran to its end).
+    """
+
+    segment: str
+    status: str
+    qpos: np.ndarray
+    max_force: float = 0.0
+    gripper: float | None = None
+    reason: str = ""
+    time: float = 0.0
+    progress: float = 1.0
+
+    @property
+    def ok(self) -> bool:
+        """True unless the segment failed."""
+        return self.status != "error"
+
+    @property
+    def stage(self) -> str:
+        """The plan stage the segment belongs to (see :data:`SEGMENT_STAGE`)."""
+        return SEGMENT_STAGE.get(self.segment, "planning")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready fields."""
+        return {
+            "segment": self.segment,
+            "stage": self.stage,
+            "status": self.status,
+            "qpos": np.asarray(self.qpos, dtype=float).tolist(),
+            "max_force": float(self.max_force),
+            "gripper": None if self.gripper is None else float(self.gripper),
+            "reason": self.reason,
+            "time": float(self.time),
+            "progress": float(self.progress),
+        }
+
+
+class Driver(abc.ABC):
+    """Executes motion segments on an arm, simulated, real or imagined.
+
+    Subclasses implement :meth:`start`, :meth:`execute`, :meth:`object_pose` and :meth:`close`.
+    Drivers are context managers (``close`` on exit).
+    """
+
+    #: The name the registry knows the driver by.
+    name: ClassVar[str] = ""
+
+    @abc.abstractmethod
+    def start(self, scene: Any, q_start: np.ndarray) -> None:
+        """Get ready to execute a plan.
+
+        Args:
+            scene: The scene (a :class:`~simify_gym.scene_format.SceneSpec` or a scene
+                directory; the dry run also accepts None).
+            q_start: ``(7,)`` joint positions the arm starts from (rad).
+        """
+
+    @abc.abstractmethod
+    def execute(self, segment: Segment) -> SegmentResult:
+        """Execute one segment: its arm trajectory, then its gripper command.
+
+        Args:
+            segment: The segment; a guarded one stops when the contact force passes its
+                ``force_threshold``.
+
+        Returns:
+            The outcome; a refused or failed segment is an ``"error"`` result (nothing raised).
+        """
+
+    @abc.abstractmethod
+    def object_pose(self, name: str) -> np.ndarray:
+        """The current pose ``[x, y, z, qw, qx, qy, qz]`` of an object in the world frame."""
+
+    @abc.abstractmethod
+    def close(self) -> None:
+        """Release what the driver holds (simulation, connection); safe to call twice."""
+
+    def frames(self) -> list[np.ndarray]:
+        """RGB frames recorded during execution (``(H, W, 3)`` uint8); empty without a renderer."""
+        return []
+
+    def run(self, segments: Iterable[Segment]) -> list[SegmentResult]:
+        """Execute segments in order until one fails; returns the results so far."""
+        results = []
+        for segment in segments:
+            results.append(self.execute(segment))
+            if not results[-1].ok:
+                break
+        return results
+
+    def __enter__(self) -> Driver:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    """Position and velocity limits of the Panda's seven arm joints.
+
+    Attributes:
+        names: Joint names, ``panda_joint1..7``.
+        lower: ``(7,)`` lower position limits (rad).
+        upper: ``(7,)`` upper position limits (rad).
+        velocity: ``(7,)`` velocity limits (rad/s).
+        gripper_max: Widest gripper opening (m).
+    """
+
+    names: tuple[str, ...]
+    lower: np.ndarray = field(repr=False)
+    upper: np.ndarray = field(repr=False)
+    velocity: np.ndarray = field(repr=False)
+    gripper_max: float = GRIPPER_OPEN
+
+
+def panda_urdf() -> Path:
+    """Path of the Panda URDF that ships inside mani-skill."""
+    return Path(str(resources.files("mani_skill").joinpath(PANDA_URDF)))
+
+
+@functools.cache
+def panda_limits() -> JointLimits:
+    """The Panda's arm joint limits, read from mani-skill's ``panda_v2.urdf``."""
+    root = ET.parse(panda_urdf()).getroot()
+    found: dict[str, tuple[float, float, float]] = {}
+    fingers = 0.0
+    for joint in root.iter("joint"):
+        limit = joint.find("limit")
+        if limit is None:
+            continue
+        name = joint.get("name", "")
+        if name in ARM_JOINTS:
+            found[name] = tuple(float(limit.get(k)) for k in ("lower", "upper", "velocity"))
+        elif name.startswith("panda_finger_joint"):
+            fingers += float(limit.get("upper"))
+    missing = [n for n in ARM_JOINTS if n not in found]
+    if missing:
+        raise DriverError(f"{panda_urdf().name}: no limits for joints {missing}")
+    table = np.array([found[n] for n in ARM_JOINTS])
+    return JointLimits(ARM_JOINTS, table[:, 0], table[:, 1], table[:, 2], fingers or GRIPPER_OPEN)
+
+
+def stage_of(segment_name: str) -> str:
+    """The plan stage a segment belongs to."""
+    return SEGMENT_STAGE.get(segment_name, "planning")
+
+
+def check_segment(
+    segment: Segment,
+    limits: JointLimits | None = None,
+    previous: np.ndarray | None = None,
+    continuity_tolerance: float = 1e-3,
+    position_tolerance: float = 1e-6,
+) -> list[str]:
+    """Everything wrong with a segment before it is executed.
+
+    Checks the name, the gripper command, the force threshold, and the trajectory: shapes,
+    finite numbers, times from 0 and increasing, joint positions within their limits, joint
+    velocities (both the ``qvel`` samples and the finite differences of ``qpos``) within their
+    limits, and a start that continues from ``previous``.
+
+    Args:
+        segment: The segment to check.
+        limits: Joint limits (the Panda's by default).
+        previous: ``(7,)`` joint positions the segment must start from, or None.
+        continuity_tolerance: Largest allowed jump from ``previous`` to the first sample (rad).
+        position_tolerance: Slack on the position limits (rad).
+
+    Returns:
+        One message per problem, each naming the segment; empty when the segment is fine.
+    """
+    limits = limits or panda_limits()
+    name = segment.name
+    problems: list[str] = []
+    if name not in SEGMENTS:
+        problems.append(f"{name}: unknown segment name; expected one of {list(SEGMENTS)}")
+    if segment.gripper is not None:
+        width = float(segment.gripper)
+        if not np.isfinite(width) or not 0.0 <= width <= limits.gripper_max + 1e-9:
+            problems.append(
+                f"{name}: gripper opening {width} m is outside [0, {limits.gripper_max}] m"
+            )
+    if segment.guarded:
+        threshold = float(segment.force_threshold)
+        if not np.isfinite(threshold) or threshold <= 0:
+            problems.append(f"{name}: force_threshold must be positive, got {threshold}")
+    traj = segment.trajectory
+    if traj is None:
+        if segment.guarded:
+            problems.append(f"{name}: a guarded segment needs a trajectory")
+        return problems
+    problems += check_trajectory_arrays(name, traj, limits, position_tolerance)
+    if problems or previous is None:
+        return problems
+    jump = np.abs(np.asarray(traj.qpos[0], dtype=float) - np.asarray(previous, dtype=float))
+    if float(jump.max()) > continuity_tolerance:
+        j = int(jump.argmax())
+        problems.append(
+            f"{name}: starts {jump[j]:.4f} rad away from the previous joint positions at"
+            f" {limits.names[j]} (tolerance {continuity_tolerance} rad)"
+        )
+    return problems
+
+
+def check_trajectory_arrays(
+    name: str, traj: TimedTrajectory, limits: JointLimits, position_tolerance: float = 1e-6
+) -> list[str]:
+    """Shape, finiteness, time and limit checks of one trajectory (see :func:`check_segment`)."""
+    times = np.asarray(traj.times, dtype=float)
+    arrays = {k: np.asarray(getattr(traj, k), dtype=float) for k in ("qpos", "qvel", "qacc")}
+    n = len(times)
+    if times.ndim != 1 or n < 1:
+        return [f"{name}: times must be a non-empty 1-D array, got shape {times.shape}"]
+    shape_problems = [
+        f"{name}: {k} must have shape ({n}, {PANDA_DOF}), got {a.shape}"
+        for k, a in arrays.items()
+        if a.shape != (n, PANDA_DOF)
+    ]
+    if shape_problems:
+        return shape_problems
+    for key, values in {"times": times, **arrays}.items():
+        if not np.all(np.isfinite(values)):
+            index = int(np.argwhere(~np.isfinite(values))[0][0])
+            return [f"{name}: {key} has a non-finite value at sample {index}"]
+    problems = []
+    if abs(times[0]) > 1e-9:
+        problems.append(f"{name}: times must start at 0, got {times[0]}")
+    if n > 1 and not np.all(np.diff(times) > 0):
+        index = int(np.argwhere(np.diff(times) <= 0)[0][0]) + 1
+        problems.append(f"{name}: times must increase, sample {index} does not")
+    qpos = arrays["qpos"]
+    problems += _limit_problems(name, "position", qpos, limits, position_tolerance)
+    problems += _velocity_problems(name, arrays["qvel"], limits.velocity * (1 + 1e-6), limits)
+    if n > 1 and not problems:
+        fd = np.diff(qpos, axis=0) / np.diff(times)[:, None]
+        problems += _velocity_problems(
+            name, fd, limits.velocity * (1 + 1e-3), limits, "finite-difference velocity"
+        )
+    return problems
+
+
+def _limit_problems(
+    name: str, what: str, qpos: np.ndarray, limits: JointLimits, tol: float
+) -> list[str]:
+    problems = []
+    for side, bound, bad in (
+        ("below its lower", limits.lower, qpos < limits.lower - tol),
+        ("above its upper", limits.upper, qpos > limits.upper + tol),
+    ):
+        if bad.any():
+            i, j = (int(v) for v in np.argwhere(bad)[0])
+            problems.append(
+                f"{name}: sample {i}: {limits.names[j]} {what} {qpos[i, j]:.4f} rad is {side}"
+                f" limit {bound[j]:.4f} rad ({int(bad.sum())} sample(s) out of limits)"
+            )
+    return problems
+
+
+def _velocity_problems(
+    name: str,
+    qvel: np.ndarray,
+    bound: np.ndarray,
+    limits: JointLimits,
+    what: str = "velocity",
+) -> list[str]:
+    bad = np.abs(qvel) > bound
+    if not bad.any():
+        return []
+    i, j = (int(v) for v in np.argwhere(bad)[0])
+    return [
+        f"{name}: sample {i}: {limits.names[j]} {what} {qvel[i, j]:.4f} rad/s exceeds its"
+        f" limit {limits.velocity[j]:.4f} rad/s"
+    ]
+
+
+def resample(traj: TimedTrajectory, dt: float) -> np.ndarray:
+    """Joint targets of a trajectory at a driver's control period.
+
+    Target ``k`` is where the arm should be at time ``(k + 1) * dt``: the command sent at the
+    start of control step ``k``. The last target is the trajectory's last sample. Between
+    samples the positions are cubic Hermite splines through ``qpos`` with slopes ``qvel``.
+
+    Args:
+        traj: The timed trajectory.
+        dt: The control period (s).
+
+    Returns:
+        ``(K, 7)`` joint targets, ``K = ceil(duration / dt)`` (1 for a single sample).
+    """
+    times = np.asarray(traj.times, dtype=float)
+    qpos = np.asarray(traj.qpos, dtype=float)
+    qvel = np.asarray(traj.qvel, dtype=float)
+    duration = float(times[-1] - times[0])
+    steps = max(1, int(np.ceil(duration / dt - 1e-9)))
+    t = np.minimum(times[0] + dt * np.arange(1, steps + 1), times[-1])
+    if len(times) == 1:
+        return np.repeat(qpos[:1], steps, axis=0)
+    i = np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(times) - 2)
+    h = (times[i + 1] - times[i])[:, None]
+    s = (t - times[i])[:, None] / h
+    h00 = 2 * s**3 - 3 * s**2 + 1
+    h10 = s**3 - 2 * s**2 + s
+    h01 = -2 * s**3 + 3 * s**2
+    h11 = s**3 - s**2
+    out = h00 * qpos[i] + h10 * h * qvel[i] + h01 * qpos[i + 1] + h11 * h * qvel[i + 1]
+    out[-1] = qpos[-1]
+    return out

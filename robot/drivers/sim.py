@@ -1,0 +1,392 @@
+"""The ``sim`` driver: ManiSkill's Panda in a PhysX CPU scene built from a scene directory.
+
+The scene's table and objects are built with collision shapes only (no render materials, so it
+runs with ``render_backend="none"`` and no Vulkan), through the same builder the arrangement env
+uses: masses, friction, restitution and convex parts as the scene file says, static objects as
+static bodies, every other object dynamic at its initial pose. The arm runs ManiSkill's
+``pd_joint_pos`` controller, whose 8th action is the gripper (normalised over the finger range).
+A trajectory is resampled to the control period and commanded sample by sample; a guarded
+segment reads the net contact force on the hand and fingers after every control step and stops,
+holding position, as soon as it passes the threshold.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import sapien
+from mani_skill.envs.sapien_env import BaseEnv
+from mani_skill.sensors.camera import CameraConfig
+from mani_skill.utils import sapien_utils
+from mani_skill.utils.structs.pose import Pose
+
+from robot.drivers.base import (
+    Driver,
+    DriverError,
+    JointLimits,
+    SegmentResult,
+    check_segment,
+    panda_limits,
+    resample,
+)
+from robot.trajectory import GRIPPER_OPEN, PANDA_DOF, Segment
+from simify_gym.scene_format import SceneSpec, load_scene
+from simify_gym.sim.build import CopyLayout, SceneBuilder
+
+log = logging.getLogger(__name__)
+
+#: Links whose contacts a guarded segment measures (the Panda's hand and fingers).
+GRIPPER_LINKS = (
+    "panda_hand",
+    "panda_leftfinger",
+    "panda_rightfinger",
+    "panda_leftfinger_pad",
+    "panda_rightfinger_pad",
+)
+DEFAULT_BASE_XY = (-0.615, 0.0)
+
+
+class _ArmEnv(BaseEnv):
+    """A ManiSkill env holding the Panda and one scene; the driver steps it directly."""
+
+    SUPPORTED_ROBOTS = ["panda"]
+
+    def __init__(
+        self,
+        spec: SceneSpec,
+        base_pose: np.ndarray,
+        q_start: np.ndarray,
+        camera: bool = False,
+        **kwargs: Any,
+    ):
+        self.spec = spec
+        self.base_pose = base_pose
+        self.q_start = q_start  # (9,) arm and finger joints
+        self.camera = camera
+        self.objects: dict[str, Any] = {}
+        super().__init__(robot_uids="panda", **kwargs)
+
+    def _default_sensor_configs(self):
+        return []
+
+    def _default_human_render_camera_configs(self):
+        if not self.camera:
+            return []
+        pose = sapien_utils.look_at(eye=[0.5, 0.8, 0.6], target=[0.0, 0.0, 0.1])
+        return [CameraConfig("frames", pose=pose, width=512, height=384, fov=1.0, near=0.01)]
+
+    def _load_agent(self, options: dict):
+        base = sapien.Pose(p=self.base_pose[:3].tolist(), q=self.base_pose[3:].tolist())
+        super()._load_agent(options, base)
+
+    def _load_scene(self, options: dict):
+        builder = SceneBuilder(self.scene, self.spec, CopyLayout.for_scene(self.spec))
+        builder.build_support("", np.zeros(3))
+        actors = builder.build_dynamic("", np.zeros(3))
+        self.objects = {obj.name: actor for obj, actor in zip(self.spec.dynamic, actors)}
+        for obj in self.spec.by_role("static"):
+            self.objects[obj.name] = self.scene.actors[obj.name]
+
+    def _initialize_episode(self, env_idx, options: dict):
+        self.agent.robot.set_qpos(self.q_start[None])
+        self.agent.robot.set_qvel(np.zeros((1, len(self.q_start))))
+        for obj in self.spec.dynamic:
+            actor = self.objects[obj.name]
+            actor.set_pose(Pose.create_from_pq(obj.initial_pose.p, obj.initial_pose.q))
+            actor.set_linear_velocity(np.zeros((1, 3)))
+            actor.set_angular_velocity(np.zeros((1, 3)))
+
+    def evaluate(self):
+        return {}
+
+    def _get_obs_extra(self, info: dict):
+        return {}
+
+
+class SimDriver(Driver):
+    """Executes segments on ManiSkill's simulated Panda.
+
+    Args:
+        base_pose: Robot base pose ``[x, y, z, qw, qx, qy, qz]``; by default at
+            ``(-0.615, 0)`` on the table top.
+        sim_freq: Physics steps per second.
+        control_freq: Control steps per second (the trajectory is resampled to this period).
+        reach_tolerance: A segment has reached its end when every joint is this close (rad).
+        settle_time: Longest wait for the arm to reach the end of a trajectory (s).
+        start_tolerance: Largest distance between the arm and a trajectory's first sample
+            (rad); a segment that starts farther away is refused (after a guarded stop the
+            next trajectory may start a little off the planned contact point).
+        gripper_time: How long a gripper command may take to settle (s).
+        hold_time: How long the arm holds still after a guarded stop (s).
+        record_every: Record an RGB frame every this many control steps; needs a renderer
+            (none exists with ``render_backend="none"``: :meth:`frames` is then empty).
+        render_backend: ManiSkill's render backend; ``"none"`` runs without Vulkan.
+        sim_config: More ManiSkill ``sim_config`` entries.
+    """
+
+    name = "sim"
+
+    def __init__(
+        self,
+        base_pose: np.ndarray | None = None,
+        sim_freq: int = 200,
+        control_freq: int = 50,
+        reach_tolerance: float = 0.01,
+        settle_time: float = 1.0,
+        start_tolerance: float = 0.1,
+        gripper_time: float = 1.0,
+        hold_time: float = 0.1,
+        record_every: int | None = None,
+        render_backend: str = "none",
+        sim_config: dict | None = None,
+    ):
+        if sim_freq % control_freq:
+            raise ValueError(f"sim_freq {sim_freq} must be a multiple of control_freq")
+        self.base_pose = None if base_pose is None else np.asarray(base_pose, dtype=float)
+        self.sim_freq = int(sim_freq)
+        self.control_freq = int(control_freq)
+        self.dt = 1.0 / control_freq
+        self.reach_tolerance = float(reach_tolerance)
+        self.settle_time = float(settle_time)
+        self.start_tolerance = float(start_tolerance)
+        self.gripper_time = float(gripper_time)
+        self.hold_time = float(hold_time)
+        self.record_every = record_every
+        self.render_backend = render_backend
+        self.sim_config = dict(sim_config or {})
+        self.limits: JointLimits = panda_limits()
+        self.env: _ArmEnv | None = None
+        self.steps = 0  # control steps executed
+        self.step_seconds = 0.0  # wall time spent in them
+        self._frames: list[np.ndarray] = []
+        self._gripper_target = GRIPPER_OPEN
+        self._last_target = np.zeros(PANDA_DOF)
+        self._grip_bodies: set[int] = set()
+        self._robot_bodies: set[int] = set()
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(
+        self, scene: SceneSpec | str | Path, q_start: np.ndarray, gripper: float = GRIPPER_OPEN
+    ) -> None:
+        """Build the simulation and put the arm at ``q_start`` with the gripper at ``gripper``."""
+        self.close()
+        spec = scene if isinstance(scene, SceneSpec) else load_scene(scene)
+        q = np.asarray(q_start, dtype=float)
+        if q.shape != (PANDA_DOF,) or not np.all(np.isfinite(q)):
+            raise DriverError(f"q_start must be 7 finite joint positions, got {q!r}")
+        base = self.base_pose
+        if base is None:
+            base = np.array([*DEFAULT_BASE_XY, spec.table.top_z, 1.0, 0.0, 0.0, 0.0])
+        self._gripper_target = float(np.clip(gripper, 0.0, GRIPPER_OPEN))
+        self._last_target = q.copy()
+        q_full = np.concatenate([q, [self._gripper_target / 2] * 2])
+        camera = self.record_every is not None and self.render_backend != "none"
+        if self.record_every is not None and not camera:
+            log.warning("sim driver: no renderer (render_backend='none'): frames() stays empty")
+        sim_config = {
+            "sim_freq": self.sim_freq,
+            "control_freq": self.control_freq,
+            "scene_config": {"gravity": list(spec.gravity)},
+            **self.sim_config,
+        }
+        self.env = _ArmEnv(
+            spec,
+            base,
+            q_full,
+            camera=camera,
+            obs_mode="none",
+            reward_mode="none",
+            control_mode="pd_joint_pos",
+            sim_backend="physx_cpu",
+            render_backend=self.render_backend,
+            render_mode="rgb_array" if camera else None,
+            sim_config=sim_config,
+        )
+        self.env.reset(seed=0)
+        links = {link.name: link._objs[0] for link in self.env.agent.robot.get_links()}
+        self._robot_bodies = {id(c) for c in links.values()}
+        self._grip_bodies = {id(links[n]) for n in GRIPPER_LINKS if n in links}
+        gripper_cfg = self.env.agent.controller.controllers["gripper"].config
+        self._finger_range = (float(gripper_cfg.lower), float(gripper_cfg.upper))
+        self._frames = []
+
+    def close(self) -> None:
+        """Close the simulation."""
+        if self.env is not None:
+            self.env.close()
+            self.env = None
+
+    # ------------------------------------------------------------------ state
+    def _require(self) -> _ArmEnv:
+        if self.env is None:
+            raise DriverError("the sim driver is not started: call start(scene, q_start) first")
+        return self.env
+
+    def qpos(self) -> np.ndarray:
+        """``(7,)`` measured arm joint positions."""
+        return self._require().agent.robot.get_qpos()[0, :PANDA_DOF].numpy().astype(float)
+
+    def gripper_width(self) -> float:
+        """Measured gripper opening (m): the sum of the two finger joints."""
+        return float(self._require().agent.robot.get_qpos()[0, PANDA_DOF:].sum())
+
+    def tcp_pose(self) -> np.ndarray:
+        """Pose of ``panda_hand_tcp`` in the world frame ``[x, y, z, qw, qx, qy, qz]``."""
+        pose = self._require().agent.tcp.pose
+        return np.concatenate([pose.p[0].numpy(), pose.q[0].numpy()]).astype(float)
+
+    def object_pose(self, name: str) -> np.ndarray:
+        """Current pose of an object, read from the physics."""
+        env = self._require()
+        if name not in env.objects:
+            raise KeyError(f"no object {name!r} in the scene; objects: {sorted(env.objects)}")
+        pose = env.objects[name].pose
+        return np.concatenate([pose.p[0].numpy(), pose.q[0].numpy()]).astype(float)
+
+    def contact_force(self) -> np.ndarray:
+        """Net contact force (N, world frame) on the hand and fingers from everything else."""
+        px = self._require().scene.px
+        total = np.zeros(3)
+        for contact in px.get_contacts():
+            b0, b1 = (id(b) for b in contact.bodies)
+            sign = 0.0
+            if b0 in self._grip_bodies and b1 not in self._robot_bodies:
+                sign = 1.0  # the impulse acts on the first body
+            elif b1 in self._grip_bodies and b0 not in self._robot_bodies:
+                sign = -1.0
+            if sign:
+                total += sign * np.sum([p.impulse for p in contact.points], axis=0)
+        return total / px.timestep
+
+    def frames(self) -> list[np.ndarray]:
+        """Frames recorded so far (empty: no renderer exists with ``render_backend="none"``)."""
+        return list(self._frames)
+
+    # ------------------------------------------------------------------ execution
+    def _step(self, q_target: np.ndarray) -> None:
+        env = self._require()
+        lo, hi = self._finger_range
+        finger = np.clip(self._gripper_target / 2, lo, hi)
+        action = np.concatenate([q_target, [2 * (finger - lo) / (hi - lo) - 1]])
+        tic = time.perf_counter()
+        env.step(action.astype(np.float32))
+        self._last_target = np.asarray(q_target, dtype=float)
+        self.step_seconds += time.perf_counter() - tic
+        self.steps += 1
+        if self.record_every and env.render_mode and self.steps % self.record_every == 0:
+            image = env.render()
+            self._frames.append(np.asarray(image[0].cpu().numpy(), dtype=np.uint8))
+
+    def execute(self, segment: Segment) -> SegmentResult:
+        """Run a segment's trajectory, then its gripper command (see :class:`Driver`)."""
+        self._require()
+        problems = check_segment(segment, self.limits)
+        if problems:
+            return self._result(segment, "error", 0.0, "; ".join(problems), 0.0, 0.0)
+        try:
+            return self._execute(segment)
+        except Exception as exc:  # a failed physics step must stop the arm
+            try:
+                self.hold()
+            except Exception as again:  # report both faults
+                exc = RuntimeError(f"{exc}; holding failed too: {again}")
+            return self._result(segment, "error", 0.0, f"simulation failed: {exc}", 0.0, 0.0)
+
+    def _execute(self, segment: Segment) -> SegmentResult:
+        traj = segment.trajectory
+        max_force, elapsed = 0.0, 0.0
+        if traj is not None:
+            gap = np.abs(np.asarray(traj.qpos[0]) - self.qpos())
+            if gap.max() > self.start_tolerance:
+                j = int(gap.argmax())
+                reason = (
+                    f"trajectory starts {gap[j]:.3f} rad from the arm at {self.limits.names[j]}"
+                    f" (tolerance {self.start_tolerance} rad)"
+                )
+                return self._result(segment, "error", 0.0, reason, 0.0, 0.0)
+            commands = resample(traj, self.dt)
+            baseline = self.contact_force()
+            for k, q in enumerate(commands):
+                self._step(q)
+                elapsed += self.dt
+                force = float(np.linalg.norm(self.contact_force() - baseline))
+                max_force = max(max_force, force)
+                if segment.guarded and force > segment.force_threshold:
+                    self.hold()
+                    progress = min(1.0, (k + 1) * self.dt / max(traj.duration, 1e-9))
+                    reason = f"contact: {force:.1f} N > {segment.force_threshold:.1f} N"
+                    return self._result(segment, "stopped", max_force, reason, elapsed, progress)
+            target = commands[-1]
+            for _ in range(int(round(self.settle_time / self.dt))):
+                if np.abs(self.qpos() - target).max() <= self.reach_tolerance:
+                    break
+                self._step(target)
+                elapsed += self.dt
+                force = float(np.linalg.norm(self.contact_force() - baseline))
+                max_force = max(max_force, force)
+                if segment.guarded and force > segment.force_threshold:
+                    self.hold()
+                    reason = f"contact: {force:.1f} N > {segment.force_threshold:.1f} N"
+                    return self._result(segment, "stopped", max_force, reason, elapsed, 1.0)
+            error = np.abs(self.qpos() - target)
+            if error.max() > self.reach_tolerance:
+                self.hold()
+                j = int(error.argmax())
+                reason = (
+                    f"did not reach the end: {self.limits.names[j]} is {error[j]:.3f} rad off"
+                    f" after {self.settle_time} s (blocked by a contact?)"
+                )
+                return self._result(segment, "error", max_force, reason, elapsed, 1.0)
+        if segment.gripper is not None:
+            elapsed += self._move_gripper(float(segment.gripper))
+        reason = "guarded segment ended without contact" if segment.guarded else ""
+        return self._result(segment, "reached", max_force, reason, elapsed, 1.0)
+
+    def _move_gripper(self, width: float) -> float:
+        self._gripper_target = width
+        target = self._last_target  # the arm keeps its last command while the fingers move
+        elapsed, previous = 0.0, self.gripper_width()
+        for k in range(int(round(self.gripper_time / self.dt))):
+            self._step(target)
+            elapsed += self.dt
+            now = self.gripper_width()
+            if k >= 2 and abs(now - previous) < 1e-5:  # the fingers stopped (open or on an object)
+                break
+            previous = now
+        return elapsed
+
+    def hold(self, duration: float | None = None) -> None:
+        """Command the measured joint positions for ``duration`` s (``hold_time`` by default)."""
+        q = self.qpos()
+        steps = int(round((self.hold_time if duration is None else duration) / self.dt))
+        for _ in range(max(1, steps)):
+            self._step(q)
+
+    def _result(
+        self,
+        segment: Segment,
+        status: str,
+        max_force: float,
+        reason: str,
+        elapsed: float,
+        progress: float,
+    ) -> SegmentResult:
+        return SegmentResult(
+            segment=segment.name,
+            status=status,
+            qpos=self.qpos(),
+            max_force=max_force,
+            gripper=self.gripper_width(),
+            reason=reason,
+            time=elapsed,
+            progress=progress,
+        )
+
+    @property
+    def steps_per_second(self) -> float:
+        """Control steps per wall-clock second so far (``sim_freq / control_freq`` physics each)."""
+        return self.steps / self.step_seconds if self.step_seconds else 0.0
