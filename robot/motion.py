@@ -1,0 +1,249 @@
+"""One object's pick-and-place as timed segments: plan every path, time it, check it.
+
+The segments (``robot.trajectory.SEGMENTS``), each a :class:`~robot.trajectory.TimedTrajectory`
+starting where the previous one ended, at rest at both ends:
+
+- ``approach``: RRT to the pre-grasp (``approach`` m back along the TCP's z axis), then a straight
+  line into the grasp;
+- ``grasp``: hold while the gripper closes (``gripper=0.0``);
+- ``lift``: straight up by ``lift``;
+- ``transfer``: RRT, carrying the held object, to the hover pose ``lift`` above the place pose;
+- ``pre_place``: straight down to ``guard_height`` above the place pose;
+- ``descent``: guarded, slow, straight down to ``overshoot`` below the place pose, so that a
+  force guard stops it at contact;
+- ``release``: hold while the gripper opens;
+- ``retreat``: straight back ``approach`` along the TCP's z axis.
+
+Planning and timing live in :mod:`robot.planning` and :mod:`robot.timing`; this module re-exports
+their public names.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from robot.planning import (
+    DEFAULT_BASE_POSE,
+    PANDA_REST_QPOS,
+    BoxObstacle,
+    Obstacles,
+    Planner,
+    PlanningFailure,
+    compose,
+    matrix_to_pose,
+    mesh_points,
+    pose_to_matrix,
+    table_box,
+)
+from robot.timing import JointLimits, Violation, check_trajectory, hold, time_path
+from robot.trajectory import GRIPPER_OPEN, ObjectMotion, Segment, TimedTrajectory
+
+__all__ = [
+    "DEFAULT_BASE_POSE",
+    "PANDA_REST_QPOS",
+    "BoxObstacle",
+    "JointLimits",
+    "Obstacles",
+    "Planner",
+    "PlanningFailure",
+    "Violation",
+    "check_trajectory",
+    "concat",
+    "hold",
+    "mesh_points",
+    "plan_pick_and_place",
+    "plan_retreat",
+    "table_box",
+    "time_path",
+]
+
+GRIPPER_TIME = 0.5  # s, a gripper-only segment's hold
+
+
+def concat(trajs: list[TimedTrajectory]) -> TimedTrajectory:
+    """Trajectories played one after another (each must start where the previous ended).
+
+    Args:
+        trajs: At least one trajectory.
+
+    Returns:
+        One trajectory; the duplicated joint samples are dropped.
+    """
+    times, parts = [trajs[0].times], [(trajs[0].qpos, trajs[0].qvel, trajs[0].qacc)]
+    t0 = trajs[0].duration
+    for tr in trajs[1:]:
+        times.append(tr.times[1:] + t0)
+        parts.append((tr.qpos[1:], tr.qvel[1:], tr.qacc[1:]))
+        t0 += tr.duration
+    q, qd, qdd = (np.concatenate([p[i] for p in parts]) for i in range(3))
+    return TimedTrajectory(np.concatenate(times), q, qd, qdd)
+
+
+def _timed(
+    planner: Planner,
+    path: np.ndarray | PlanningFailure,
+    segment: str,
+    speed: float,
+    dt: float,
+    attached: bool | None = None,
+) -> TimedTrajectory | PlanningFailure:
+    """Time and check a path; with ``attached`` not None, also collision-check the samples."""
+    if isinstance(path, PlanningFailure):
+        return PlanningFailure(path.reason, segment)
+    try:
+        traj = time_path(path, planner.limits, speed=speed, dt=dt)
+    except RuntimeError as err:
+        return PlanningFailure(str(err), segment)
+    bad = check_trajectory(traj, planner.limits.scaled(speed))
+    if bad:
+        return PlanningFailure(f"timed path breaks limits: {bad[0]}", segment)
+    if attached is not None:
+        hit = planner.first_collision(traj.qpos, attached=attached)
+        if hit is not None:
+            return PlanningFailure(f"timed path collides: {hit}", segment)
+    return traj
+
+
+def plan_retreat(
+    planner: Planner, q, distance: float, *, speed: float = 0.5, dt: float = 0.01
+) -> TimedTrajectory | PlanningFailure:
+    """A straight, collision-checked retreat of ``distance`` back along the TCP's z axis from ``q``.
+
+    Drivers use it after a guarded descent stopped early, when the planned retreat no longer
+    starts where the arm is.
+    """
+    goal = planner.offset_pose(planner.fk(q), [0.0, 0.0, -distance], local=True)
+    return _timed(planner, planner.plan_line(q, goal), "retreat", speed, dt)
+
+
+def plan_pick_and_place(
+    planner: Planner,
+    q_start,
+    grasp_pose_world,
+    place_pose_world,
+    obstacles: Obstacles,
+    *,
+    lift: float = 0.10,
+    approach: float = 0.08,
+    speed: float = 0.5,
+    held_object: BoxObstacle | None = None,
+    object_name: str = "object",
+    guard_height: float = 0.02,
+    overshoot: float = 0.01,
+    descent_speed: float = 0.05,
+    force_threshold: float = 10.0,
+    dt: float = 0.01,
+) -> ObjectMotion | PlanningFailure:
+    """Plan, time and check the eight segments of one pick-and-place.
+
+    Args:
+        planner: The robot.
+        q_start: ``(7,)`` where the arm is.
+        grasp_pose_world: ``(7,)`` TCP pose at the grasp, world frame.
+        place_pose_world: ``(7,)`` TCP pose when the object rests at its goal, world frame.
+        obstacles: Everything but the picked object (the table, the other objects).
+        lift: Height of the lift and of the hover above the place pose (m).
+        approach: Pre-grasp distance and retreat distance along the TCP's z axis (m).
+        speed: Speed factor of every segment but the descent (0 < speed <= 1).
+        held_object: The picked object's box at the pick (world): an obstacle for the approach,
+            attached to the hand from the transfer on. None plans without it.
+        object_name: Name recorded in the result.
+        guard_height: Height above the place pose where the guarded descent begins (m).
+        overshoot: How far below the place pose the descent is aimed (m).
+        descent_speed: Speed factor of the guarded descent.
+        force_threshold: Contact force that stops the descent (N).
+        dt: Sample period of the trajectories (s).
+
+    Returns:
+        The motion, or the failure (stage ``"planning"``, the segment and the reason); on a
+        failure nothing is produced.
+    """
+    grasp = np.asarray(grasp_pose_world, dtype=float)
+    place = np.asarray(place_pose_world, dtype=float)
+    q0 = np.asarray(q_start, dtype=float)
+    up = np.array([0.0, 0.0, 1.0])
+    pre_grasp = planner.offset_pose(grasp, [0.0, 0.0, -approach], local=True)
+    hover = planner.offset_pose(place, up * lift)
+    guard = planner.offset_pose(place, up * guard_height)
+    below = planner.offset_pose(place, -up * overshoot)
+    retreat_goal = planner.offset_pose(below, [0.0, 0.0, -approach], local=True)
+
+    # reachability of every goal first: an unreachable goal fails before any path is planned
+    planner.set_obstacles(obstacles)
+    for name, pose in (("approach", grasp), ("transfer", place)):
+        q = planner.solve_ik(pose, q0)
+        if isinstance(q, PlanningFailure):
+            return PlanningFailure(q.reason, name)
+
+    planner.detach()
+    planner.set_obstacles(
+        Obstacles([*obstacles.boxes, held_object], obstacles.points, obstacles.point_radius)
+        if held_object is not None
+        else obstacles
+    )
+    segments: list[Segment] = []
+    to_pre = _timed(planner, planner.plan_to_pose(q0, pre_grasp), "approach", speed, dt, False)
+    if isinstance(to_pre, PlanningFailure):
+        return to_pre
+    planner.set_obstacles(obstacles)
+    into = _timed(planner, planner.plan_line(to_pre.qpos[-1], grasp), "approach", speed, dt)
+    if isinstance(into, PlanningFailure):
+        return into
+    segments.append(Segment("approach", concat([to_pre, into])))
+    q = into.qpos[-1]
+    segments.append(Segment("grasp", hold(q, GRIPPER_TIME, dt), gripper=0.0))
+
+    up_line = planner.plan_line(q, planner.offset_pose(planner.fk(q), up * lift))
+    lifted = _timed(planner, up_line, "lift", speed, dt)
+    if isinstance(lifted, PlanningFailure):
+        return lifted
+    segments.append(Segment("lift", lifted))
+    q = lifted.qpos[-1]
+
+    carry = held_object is not None
+    if held_object is not None:
+        in_tcp = np.linalg.inv(pose_to_matrix(grasp)) @ pose_to_matrix(held_object.pose)
+        planner.attach_box(held_object.size, matrix_to_pose(in_tcp))
+    transfer = _timed(
+        planner, planner.plan_to_pose(q, hover, attached=carry), "transfer", speed, dt, carry
+    )
+    if isinstance(transfer, PlanningFailure):
+        return transfer
+    segments.append(Segment("transfer", transfer))
+    q = transfer.qpos[-1]
+
+    pre = _timed(planner, planner.plan_line(q, guard, attached=carry), "pre_place", speed, dt)
+    if isinstance(pre, PlanningFailure):
+        return pre
+    segments.append(Segment("pre_place", pre))
+    q = pre.qpos[-1]
+
+    # the held object touches its support at the place pose: check the arm alone, and only down
+    # to the place pose; the overshoot below it is where the force guard stops the motion
+    down = planner.plan_line(q, place)
+    if not isinstance(down, PlanningFailure):
+        rest = planner.plan_line(down[-1], below, check_collision=False)
+        down = rest if isinstance(rest, PlanningFailure) else np.vstack([down, rest[1:]])
+    descent = _timed(planner, down, "descent", descent_speed, dt)
+    if isinstance(descent, PlanningFailure):
+        return descent
+    segments.append(
+        Segment("descent", descent, guarded=True, force_threshold=force_threshold)
+    )
+    q = descent.qpos[-1]
+    segments.append(Segment("release", hold(q, GRIPPER_TIME, dt), gripper=GRIPPER_OPEN))
+    planner.detach()
+
+    back = _timed(planner, planner.plan_line(q, retreat_goal), "retreat", speed, dt)
+    if isinstance(back, PlanningFailure):
+        return back
+    segments.append(Segment("retreat", back))
+    return ObjectMotion(object_name, grasp, place, segments)
+
+
+def motion_duration(motion: ObjectMotion) -> float:
+    """Total duration of a motion's segments (s)."""
+    return float(sum(s.trajectory.duration for s in motion.segments if s.trajectory is not None))
+
+
+__all__ += ["compose", "motion_duration"]

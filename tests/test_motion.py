@@ -1,0 +1,195 @@
+import time
+
+import numpy as np
+import pytest
+from transforms3d.quaternions import quat2mat
+
+from robot.motion import (
+    PANDA_REST_QPOS,
+    BoxObstacle,
+    Obstacles,
+    Planner,
+    PlanningFailure,
+    check_trajectory,
+    plan_pick_and_place,
+    table_box,
+    time_path,
+)
+from robot.trajectory import GRIPPER_OPEN, SEGMENTS, TimedTrajectory
+
+DOWN = [0.0, 1.0, 0.0, 0.0]  # TCP z axis pointing down: a top grasp
+Q0 = np.array(PANDA_REST_QPOS)
+
+
+@pytest.fixture(scope="module")
+def planner():
+    pl = Planner()
+    pl.set_obstacles(Obstacles([table_box()]))
+    return pl
+
+
+def assert_pose_close(a, b, pos_tol=1e-3, rot_tol=1e-3):
+    a, b = np.asarray(a), np.asarray(b)
+    assert np.linalg.norm(a[:3] - b[:3]) < pos_tol
+    assert np.abs(quat2mat(a[3:]) - quat2mat(b[3:])).max() < rot_tol
+
+
+def assert_at_rest(traj):
+    assert np.abs(traj.qvel[0]).max() < 1e-6 and np.abs(traj.qvel[-1]).max() < 1e-6
+
+
+def test_ik_reachable_matches_fk(planner):
+    goal = np.array([0.05, 0.1, 0.15, *DOWN])
+    q = planner.ik(goal, Q0)
+    assert q is not None and q.shape == (7,)
+    assert np.all(q >= planner.limits.lower) and np.all(q <= planner.limits.upper)
+    assert_pose_close(planner.fk(q), goal)
+    assert planner.collisions(q) == []
+
+
+def test_ik_far_pose_fails_with_reason(planner):
+    out = planner.solve_ik([2.0, 0.0, 0.1, *DOWN], Q0)
+    assert isinstance(out, PlanningFailure)
+    assert out.stage == "planning" and "out of reach" in out.reason
+    assert planner.ik([2.0, 0.0, 0.1, *DOWN], Q0) is None
+
+
+def test_ik_inside_table_fails(planner):
+    out = planner.solve_ik([0.0, 0.0, -0.05, *DOWN], Q0)
+    assert isinstance(out, PlanningFailure) and "IK" in out.reason
+
+
+def test_plan_and_timing_respect_limits(planner):
+    goal = np.array([0.1, -0.25, 0.1, *DOWN])
+    path = planner.plan_to_pose(Q0, goal)
+    assert not isinstance(path, PlanningFailure), path
+    assert np.allclose(path[0], Q0)
+    assert_pose_close(planner.fk(path[-1]), goal)
+    for speed in (1.0, 0.3):
+        traj = time_path(path, planner.limits, speed=speed, dt=0.01)
+        assert check_trajectory(traj, planner.limits.scaled(speed)) == []
+        assert_at_rest(traj)
+        assert np.allclose(traj.qpos[0], Q0) and np.allclose(traj.qpos[-1], path[-1])
+        assert np.allclose(np.diff(traj.times)[:-1], 0.01)
+    slow = time_path(path, planner.limits, speed=0.3)
+    fast = time_path(path, planner.limits, speed=1.0)
+    assert slow.duration > 2 * fast.duration
+
+
+def test_violations_detected():
+    from robot.timing import JointLimits
+
+    limits = JointLimits.panda()
+    t = np.linspace(0.0, 1.0, 11)
+    q = np.tile(np.array(PANDA_REST_QPOS), (11, 1))
+    good = TimedTrajectory(t, q, np.zeros_like(q), np.zeros_like(q))
+    assert check_trajectory(good, limits) == []
+
+    q_bad = q.copy()
+    q_bad[5, 3] = 0.5  # joint 4 must stay below -0.0698: out of its limits, and a jump
+    qd = np.zeros_like(q)
+    qd[3, 0] = 3.0  # over joint 1's 2.175 rad/s
+    qdd = np.zeros_like(q)
+    qdd[4, 1] = -9.0  # over joint 2's 7.5 rad/s^2
+    bad = check_trajectory(TimedTrajectory(t, q_bad, qd, qdd), limits)
+    kinds = {(v.kind, v.joint) for v in bad}
+    assert {("position", 3), ("velocity", 0), ("acceleration", 1)} <= kinds
+
+    # fine at full speed, too fast at 10 %
+    qd_ok = np.zeros_like(q)
+    qd_ok[5, 0] = 1.0
+    assert check_trajectory(TimedTrajectory(t, q, qd_ok, qdd * 0), limits) == []
+    assert check_trajectory(TimedTrajectory(t, q, qd_ok, qdd * 0), limits.scaled(0.1))
+
+    # a jump hidden behind zero velocities is caught by the finite differences
+    jump = q.copy()
+    jump[6:, 0] += 1.0
+    zero = np.zeros_like(q)
+    hidden = check_trajectory(TimedTrajectory(t, jump, zero, zero), limits)
+    assert any(v.kind == "velocity" for v in hidden)
+    # not at rest at the end
+    moving = np.zeros_like(q)
+    moving[-1, 2] = 0.1
+    not_rest = check_trajectory(TimedTrajectory(t, q, moving, zero), limits)
+    assert any(v.kind == "rest" for v in not_rest)
+    assert str(hidden[0])  # readable
+
+
+def test_pick_and_place_segments(planner):
+    grasp = np.array([0.05, -0.15, 0.025, *DOWN])
+    place = np.array([0.05, 0.2, 0.025, *DOWN])
+    cube = BoxObstacle("cube", (0.05, 0.05, 0.05), (0.05, -0.15, 0.025, 1.0, 0.0, 0.0, 0.0))
+    other = BoxObstacle("other", (0.06, 0.06, 0.12), (0.2, 0.0, 0.06, 1.0, 0.0, 0.0, 0.0))
+    obstacles = Obstacles([table_box(), other])
+    t0 = time.perf_counter()
+    motion = plan_pick_and_place(
+        planner, Q0, grasp, place, obstacles, held_object=cube, object_name="cube", speed=0.5
+    )
+    elapsed = time.perf_counter() - t0
+    assert not isinstance(motion, PlanningFailure), motion
+    assert elapsed < 2.0
+    assert [s.name for s in motion.segments] == list(SEGMENTS)
+    q_prev = Q0
+    for seg in motion.segments:
+        tr = seg.trajectory
+        assert tr is not None and len(tr.times) >= 1
+        assert np.abs(tr.qpos[0] - q_prev).max() < 1e-9, seg.name
+        speed = 0.05 if seg.name == "descent" else 0.5
+        assert check_trajectory(tr, planner.limits.scaled(speed)) == [], seg.name
+        assert_at_rest(tr)
+        q_prev = tr.qpos[-1]
+    by = {s.name: s for s in motion.segments}
+    assert by["descent"].guarded and sum(s.guarded for s in motion.segments) == 1
+    assert by["grasp"].gripper == 0.0 and by["release"].gripper == GRIPPER_OPEN
+    assert_pose_close(planner.fk(by["approach"].trajectory.qpos[-1]), grasp)
+    assert_pose_close(planner.fk(by["lift"].trajectory.qpos[-1]), grasp + [0, 0, 0.10, 0, 0, 0, 0])
+    below = planner.fk(by["descent"].trajectory.qpos[-1])
+    assert below[2] < place[2] and np.linalg.norm(below[:2] - place[:2]) < 1e-3
+    # the descent is a vertical straight line
+    xy = np.array([planner.fk(q)[:2] for q in by["descent"].trajectory.qpos])
+    assert np.abs(xy - place[:2]).max() < 2e-3
+
+
+def test_unreachable_place_fails_at_planning(planner):
+    grasp = np.array([0.05, -0.15, 0.025, *DOWN])
+    out = plan_pick_and_place(
+        planner, Q0, grasp, [1.6, 0.0, 0.1, *DOWN], Obstacles([table_box()])
+    )
+    assert isinstance(out, PlanningFailure)
+    assert out.stage == "planning" and out.segment == "transfer" and "reach" in out.reason
+
+
+def test_obstacle_on_straight_path_is_avoided(planner):
+    a = np.array([0.0, -0.25, 0.05, *DOWN])
+    b = np.array([0.0, 0.25, 0.05, *DOWN])
+    qa = planner.ik(a, Q0)
+    qb = planner.ik(b, qa)
+    wall = BoxObstacle("wall", (0.3, 0.04, 0.3), (0.0, 0.0, 0.15, 1.0, 0.0, 0.0, 0.0))
+    planner.set_obstacles(Obstacles([table_box(), wall]))
+    try:
+        # the wall blocks the straight joint-space line between the two poses
+        assert planner.first_collision(np.stack([qa, qb])) is not None
+        path = planner.plan_to_qpos(qa, qb)
+        # mplib's RRTConnect goes over the wall (a failure would have to say why)
+        assert not isinstance(path, PlanningFailure), path
+        assert planner.first_collision(path) is None
+        traj = time_path(path, planner.limits, speed=0.5)
+        assert check_trajectory(traj, planner.limits.scaled(0.5)) == []
+        assert planner.first_collision(traj.qpos) is None
+        assert max(planner.fk(q)[2] for q in traj.qpos) > 0.3  # it went over the wall
+        # walled in on every side and from above, the goal cannot be reached: a clear failure
+        lid = BoxObstacle("lid", (0.4, 0.4, 0.02), (0.0, 0.25, 0.25, 1.0, 0.0, 0.0, 0.0))
+        sides = [
+            BoxObstacle(f"side{i}", sz, (*c, 1.0, 0.0, 0.0, 0.0))
+            for i, (sz, c) in enumerate([
+                ((0.4, 0.02, 0.25), (0.0, 0.45, 0.125)),
+                ((0.4, 0.02, 0.25), (0.0, 0.05, 0.125)),
+                ((0.02, 0.4, 0.25), (0.2, 0.25, 0.125)),
+                ((0.02, 0.4, 0.25), (-0.2, 0.25, 0.125)),
+            ])
+        ]
+        planner.set_obstacles(Obstacles([table_box(), lid, *sides]))
+        out = planner.plan_to_pose(qa, b)
+        assert isinstance(out, PlanningFailure) and out.reason
+    finally:
+        planner.set_obstacles(Obstacles([table_box()]))
