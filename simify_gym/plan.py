@@ -296,7 +296,7 @@ def check_plan_scene(
         raise PlanError(
             plan_file,
             "scene.sha256",
-            f"plan was made for scene.json sha256 {want[:12]}…, this scene is {have[:12]}… "
+            f"plan was made for a scene with sha256 {want[:12]}…, this scene is {have[:12]}… "
             f"({scene_spec.scene_file}): refusing (the scene changed after the plan was made; "
             "optimize again)",
         )

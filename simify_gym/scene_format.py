@@ -202,12 +202,24 @@ def load_scene(directory: str | Path) -> SceneSpec:
         task=task,
         placement_noise=NoiseSpec(**data["placement_noise"]),
         provenance=dict(data["provenance"]),
-        sha256=hashlib.sha256(raw_bytes).hexdigest(),
+        sha256=_content_hash(raw_bytes, objects),
     )
     from simify_gym.tasks import make_task  # late import: tasks import this module
 
     make_task(spec)  # validates the task's parameters against the scene
     return spec
+
+
+def _content_hash(scene_json: bytes, objects: tuple[ObjectSpec, ...]) -> str:
+    """sha256 over scene.json and every mesh file it names: a plan made for a scene is refused
+    when any of them changed, not only scene.json.
+    """
+    digest = hashlib.sha256(scene_json)
+    for obj in objects:
+        for path in (obj.visual_mesh, obj.collision_mesh):
+            if path is not None:
+                digest.update(path.name.encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()
 
 
 def _validate_schema(data: Any, scene_file: Path) -> None:

@@ -119,7 +119,16 @@ def test_shipped_scene_loads(name, movable, static, target, multipart):
             assert len(obj.convex_parts) == 1, obj.name
     for obj in scene.dynamic:
         assert obj.resolved_mass == obj.mass > 0
-    assert scene.sha256 == hashlib.sha256(scene.scene_file.read_bytes()).hexdigest()
+    assert len(scene.sha256) == 64 and scene.sha256 == load_scene(builtin_scene_dir(name)).sha256
+
+
+def test_hash_covers_the_mesh_files(tmp_path):
+    copy = shutil.copytree(builtin_scene_dir("dominoes"), tmp_path / "dominoes")
+    before = load_scene(copy).sha256
+    assert before != hashlib.sha256((copy / "scene.json").read_bytes()).hexdigest()
+    with open(copy / "tin_can.obj", "a") as f:
+        f.write("# edited\n")
+    assert load_scene(copy).sha256 != before
 
 
 def test_schema_is_valid_json_schema():
@@ -459,7 +468,6 @@ def test_sha256_changes_with_scene_json(dominoes):
     dominoes.obj(TIN_CAN)["description"] = "a slightly different tin can"
     after = load_scene(dominoes.save().root)
     assert after.sha256 != before.sha256
-    assert after.sha256 == hashlib.sha256(dominoes.file.read_bytes()).hexdigest()
 
 
 # --- PhysX's silent drop of collision shapes -----------------------------------------------

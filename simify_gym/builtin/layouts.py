@@ -58,7 +58,8 @@ def stacking() -> BuiltinScene:
 
     Free: order, z, roll, pitch; the stack stands at (x, y) = (0, 0) with yaw 0.
     """
-    box = shapes.box((0.14, 0.10, 0.09))
+    # 7 cm across: the Panda's hand opens 8 cm (every built-in object can be picked by it)
+    box = shapes.box((0.12, 0.07, 0.09))
     glass = shapes.bottle(
         radius=0.035, height=0.22, neck_radius=0.013, neck_length=0.05, shoulder_length=0.05
     )
@@ -117,7 +118,7 @@ def cantilever() -> BuiltinScene:
     """
     support = shapes.box((0.30, 0.30, 0.20))
     smoothie = shapes.bottle(
-        radius=0.04, height=0.20, neck_radius=0.02, neck_length=0.025, shoulder_length=0.03
+        radius=0.036, height=0.20, neck_radius=0.02, neck_length=0.025, shoulder_length=0.03
     )
     paper_box = shapes.box((0.33, 0.045, 0.045))
     objects = [
@@ -180,7 +181,7 @@ def dominoes() -> BuiltinScene:
     tall = shapes.bottle(
         radius=0.035, height=0.28, neck_radius=0.014, neck_length=0.06, shoulder_length=0.05
     )
-    can = shapes.cylinder(radius=0.04, height=0.11)
+    can = shapes.cylinder(radius=0.037, height=0.11)  # a 400 g food can; fits the Panda's hand
     # The leaning book rests with its upper end on the pile and its lower end on the table.
     book_centre = [
         0.10 + 0.13 * math.cos(ramp_angle) - 0.015 * math.sin(ramp_angle),
