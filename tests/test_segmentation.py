@@ -419,6 +419,91 @@ def test_vlm_messages_number_every_region(rendered):
     assert [c["text"] for c in content if c["type"] == "text"][1:] == ["region 1:", "region 2:"]
 
 
+# --- YCB scans with a sensor's depth noise -------------------------------------------------
+
+# Placements (name, x, y, yaw in radians), the point the camera looks at, its distance and
+# elevation (degrees).
+YCB_SCENES = {
+    # A big flat-faced box seen obliquely, a bottle, and a bowl whose floor is as low as the
+    # table noise.
+    "three": ([("003_cracker_box", -0.12, 0.05, 20.0), ("006_mustard_bottle", 0.05, -0.05, 0.0),
+               ("024_bowl", 0.15, 0.12, 0.0)], (0.0, 0.03, 0.05), 0.75, 45.0),
+    # Four objects 1-2 cm apart (the box and the can are both red).
+    "close": ([("003_cracker_box", -0.07, 0.02, 0.3), ("006_mustard_bottle", 0.045, 0.0, 0.5),
+               ("005_tomato_soup_can", 0.0, -0.1, 0.0), ("004_sugar_box", 0.14, 0.06, 1.2)],
+              (0.0, 0.0, 0.06), 0.7, 40.0),
+    "pitcher_bowl": ([("019_pitcher_base", -0.08, 0.03, 0.35), ("024_bowl", 0.12, -0.02, 0.0)],
+                     (0.0, 0.0, 0.08), 0.8, 35.0),
+}
+
+
+@pytest.fixture(scope="module")
+def ycb_shot():
+    """``ycb_shot(name, scale)``: the scene rendered with DepthNoise (seed 0), cached."""
+    ys = pytest.importorskip("real2sim.ycb_scenes")
+    from real2sim.depth_noise import DepthNoise
+
+    cache = {}
+
+    def shot(name, scale=1.0):
+        if (name, scale) not in cache:
+            placements, target, distance, elevation = YCB_SCENES[name]
+            camera = ys.orbit_camera(target, distance, elevation,
+                                     intrinsics=ys.d435_intrinsics(scale))
+            cache[name, scale] = ys.render_scene(ys.build_scene(placements), camera,
+                                                 DepthNoise(), rng=0)
+        return cache[name, scale]
+
+    return shot
+
+
+def ycb_ious(seg, shot):
+    """Per scene object, the IoU of its matched mask with the truth, on valid pixels only."""
+    valid = shot.noisy.valid
+    truth = [(shot.instance == k) & valid for k in range(1, shot.instance.max() + 1)]
+    return matched_ious([o.masks[0] & valid for o in seg.objects], truth)
+
+
+# Measured (seed 0; cracker box, mustard bottle, bowl / ... in scene order, the same with and
+# without the camera pose): three 0.997 0.996 0.999; close 0.995 0.997 0.991 0.995 (640 x 480),
+# 0.994 0.995 0.977 0.992 (320 x 240); pitcher_bowl 0.998 0.998. Seeds 1-3 give the same to
+# within 0.01. Before the masks were noise-aware the cracker box fell apart into fragments, the
+# bottle lost its lower half and the bowl its floor (2 objects of 3 found, IoU <= 0.55).
+@pytest.mark.parametrize("name, scale, posed", [
+    ("three", 1.0, True), ("three", 1.0, False), ("close", 1.0, True), ("close", 0.5, False),
+    ("pitcher_bowl", 1.0, False)])
+def test_geometric_on_noisy_ycb_scenes(ycb_shot, name, scale, posed):
+    shot = ycb_shot(name, scale)
+    frame = shot.noisy if posed else replace(shot.noisy, camera_pose=None)
+    seg = make_segmenter("geometric").segment([frame])
+    assert len(seg.objects) == len(YCB_SCENES[name][0]), seg.skipped
+    found = ycb_ious(seg, shot)
+    assert found.min() >= 0.95, found
+    assert not any(line.startswith("candidate") for line in seg.skipped), seg.skipped
+    if posed:
+        assert normal_error_deg(shot.noisy.camera_pose, seg.frames[0].camera_pose) < 0.5
+
+
+def test_depth_edges_ignore_noise_and_grazing_planes_but_find_jumps():
+    from real2sim.segmentation.geometric import depth_edges, depth_noise
+
+    rng = np.random.default_rng(0)
+    k = Intrinsics(fx=600.0, fy=600.0, cx=160.0, cy=60.0, width=320, height=120)
+    rows = np.arange(k.height, dtype=np.float64)[:, None] * np.ones(k.width)
+    plane = 0.6 + rows * 0.004  # 4 to 6 footprints a row: seen about 78 degrees from its normal
+    step = np.where(np.arange(k.width) < 160, 0.7, 0.75) * np.ones((k.height, 1))
+    for depth in (plane, step):
+        noisy = depth * (1.0 + rng.normal(0.0, 0.0025, depth.shape))  # 1.5 footprints
+        frame = RGBDFrame(np.zeros((k.height, k.width, 3), np.uint8), noisy.astype(np.float32),
+                          k)
+        assert depth_noise(frame) == pytest.approx(1.5 * np.sqrt(6.0), rel=0.1)
+        edges = depth_edges(frame, 4.0)
+        if depth is plane:
+            assert edges.mean() < 0.001
+        else:
+            assert edges[:, 159:161].all() and edges[:, :150].mean() < 0.001
+
+
 # --- real data ------------------------------------------------------------------------------
 
 
@@ -438,9 +523,11 @@ def test_geometric_on_real_arc2017_frame():
     truth = data["masks"] == 1  # 1 = visible part of each instance, 2 = occluded part
     found = matched_ious([o.masks[0] for o in seg.objects], list(truth))
     # Measured per true object (mouse traps, wipes, book, soap, spoons, scissors, ice tray,
-    # socks): 0.50 0.38 0.73 0.43 0.00 0.00 0.46 0.59, mean 0.39. The depth is not well
-    # registered to the colour image (squeezed vertically, by up to ~40 px at the bottom),
-    # stacked and touching objects merge, the flat spoons and scissors are missed, and the tote
-    # walls come out as extra objects (17 found for 8 true).
+    # socks): 0.54 0.38 0.75 0.43 0.00 0.00 0.46 0.60, mean 0.395 (before the thresholds
+    # followed the depth noise: 0.50 0.38 0.73 0.43 0.00 0.00 0.46 0.59, mean 0.39). The depth
+    # is not well registered to the colour image (squeezed vertically, by up to ~40 px at the
+    # bottom), stacked and touching objects merge, the flat spoons and scissors are missed, and
+    # the tote walls come out as extra objects (21 found for 8 true; 17 before: the steep walls
+    # are no longer cut at every pixel and fall into more pieces).
     assert found.mean() >= 0.3
     assert (found >= 0.35).sum() >= 5

@@ -3,10 +3,22 @@
 Steps: fit the table (:func:`~real2sim.segmentation.base.fit_table`); keep the points a few
 millimetres above it (the threshold grows with the measured depth noise) that lie over the
 table's outline and not on a depth jump; cluster them with DBSCAN (eps a few pixel footprints,
-so it follows the point density); give fragments to the cluster they touch, and drop candidates
-that are too small, too flat, too thin or too large (each reported in ``skipped``); split a
-cluster whose colours are clearly bimodal and spatially separate (two touching objects merged:
-:func:`split_by_color`); then clean the masks in each image (:func:`refine_labels`).
+so it follows the point density); join the clusters that neighbouring pixels of continuous depth
+connect along a long border (a surface seen at a grazing angle, a thin rim); give fragments to
+the cluster they touch, and drop candidates that are too small, too flat, too thin or too large
+(each reported in ``skipped``); split a cluster whose colours are clearly bimodal and spatially
+separate (two touching objects merged: :func:`split_by_color`); then clean the masks in each
+image (:func:`refine_labels`), filling what a mask encloses unless it has the table's colour
+(a bowl's floor).
+
+Every threshold on depth differences is in pixel footprints, and grows with the depth noise
+that each frame measures (:func:`depth_noise`): a sensor such as a RealSense at 640 x 480
+jitters by more than a footprint from pixel to pixel, so flat faces seen obliquely would
+otherwise be cut into pieces.
+
+Limitation: what the depth alone cannot tell stays split. At 320 x 240 with the
+:class:`~real2sim.depth_noise.DepthNoise` model a bowl's thin rim is lost where it turns away
+from the camera, and its front (outer wall and front rim) becomes an object of its own.
 """
 
 from __future__ import annotations
@@ -51,10 +63,13 @@ class GeometricSegmenter(Segmenter):
         min_height: Least height above the table of an object point, metres; the threshold used
             is ``max(min_height, height_sigmas * noise)`` with the table's measured noise.
         height_sigmas: That threshold in units of the table noise.
-        eps_pixels: DBSCAN eps in pixel footprints (a pixel's size at the objects' depth).
+        eps_pixels: DBSCAN eps in pixel footprints (a pixel's size at the objects' depth)...
+        eps_sigmas: ... or this many times the depth noise per pixel (:func:`depth_noise`
+            over ``sqrt(6)``, footprints), whichever is larger: noisy points scatter further.
         eps: DBSCAN eps in metres (overrides ``eps_pixels``).
-        edge_ratio: Leave out of the clustering pixels at a depth jump, where the depth's
-            second difference exceeds this many footprints (flying pixels); None keeps them.
+        edge_ratio: Leave out of the clustering pixels at a depth jump, whose 3 x 3
+            neighbourhood spans more than this many footprints in depth and bends (flying
+            pixels, :func:`depth_edges`); None keeps them.
         edge_sigmas: ... or this many times its robust spread in the frame, whichever is larger
             (a noisy sensor: :func:`depth_edges`).
         link_ratio: Join the clusters of neighbouring pixels (8-neighbours, not cut) whose
@@ -82,6 +97,7 @@ class GeometricSegmenter(Segmenter):
     min_height: float = 0.004
     height_sigmas: float = 4.0
     eps_pixels: float = 3.0
+    eps_sigmas: float = 3.5
     eps: float | None = None
     edge_ratio: float | None = 4.0
     edge_sigmas: float = 6.0
@@ -111,7 +127,8 @@ class GeometricSegmenter(Segmenter):
                                f.intrinsics.fy) for f, a in zip(fit.frames, above)])
         if len(pts) == 0:
             return segmentation(fit, [], notes, self.name)
-        eps = self.eps or self.eps_pixels * self._footprint(fit, above)
+        spread = max(self.eps_pixels, self.eps_sigmas * max(noise) / np.sqrt(6.0))
+        eps = self.eps or spread * self._footprint(fit, above)
         links = image_links(fit.frames, above, noise, self.link_ratio, self.link_sigmas)
         clusters = self._clusters(pts, area, eps, links)
         kept = [c for c in clusters if not c.reason]
@@ -196,7 +213,7 @@ class GeometricSegmenter(Segmenter):
         cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(centres))
         plabels = np.asarray(cloud.cluster_dbscan(eps, 3))[inverse]
         if links is not None and len(links):
-            plabels = _join_links(plabels, links)
+            plabels = _join_links(plabels, links, min_group=self.min_points)
         out = [_Cluster(index) for index in _groups(plabels)]
         for c in out:
             c.reason = self._reject(pts[c.index], float(area[c.index].sum()))
@@ -240,13 +257,15 @@ class GeometricSegmenter(Segmenter):
 
 
 def image_links(frames: Sequence[RGBDFrame], above: list[np.ndarray], noise: list[float],
-                ratio: float | None, sigmas: float) -> np.ndarray:
+                ratio: float | None, sigmas: float, gap: int = 2) -> np.ndarray:
     """Pairs of stacked above-table points that are neighbours in an image, depth continuous.
 
     Two 8-neighbours are linked when their depths differ by less than ``max(ratio, sigmas *
     noise / sqrt(3))`` footprints (times ``sqrt(2)`` for diagonal neighbours), ``noise`` being
     the frame's :func:`depth_noise` (the spread of a first difference is ``1 / sqrt(3)`` of a
-    second difference's).
+    second difference's). So are two pixels in a row, column or diagonal with at most ``gap``
+    pixels of invalid depth between them, and the same limit (not more for the distance): a
+    sensor loses pixels along a thin rim or at a grazing angle that are still one surface.
 
     Returns:
         ``(L, 2)`` point indices into the points stacked frame by frame (``ratio`` None: none).
@@ -260,39 +279,77 @@ def image_links(frames: Sequence[RGBDFrame], above: list[np.ndarray], noise: lis
             continue
         depth = np.where(a, frame.depth, np.nan).astype(np.float64)
         limit = max(ratio, sigmas * n / np.sqrt(3.0)) / frame.intrinsics.fx
-        h, w = a.shape
+        invalid = ~frame.valid
         for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
-            rows0, rows1 = slice(0, h - dy), slice(dy, h)
-            cols0 = slice(max(0, -dx), w - max(0, dx))
-            cols1 = slice(max(0, dx), w + min(0, dx))
-            p, q = index[rows0, cols0], index[rows1, cols1]
-            dp, dq = depth[rows0, cols0], depth[rows1, cols1]
-            with np.errstate(invalid="ignore"):
-                ok = (p >= 0) & (q >= 0) & (
-                    np.abs(dp - dq) < limit * np.hypot(dy, dx) * np.minimum(dp, dq))
-            out.append(np.stack([p[ok], q[ok]], axis=1))
+            for k in range(1, gap + 2):
+                def view(image, j, k=k, dy=dy, dx=dx):  # pixels j steps along from the first
+                    h, w = image.shape
+                    oy, ox = k * dy, k * dx
+                    return image[j * dy:h - oy + j * dy,
+                                 max(0, -ox) + j * dx:w - max(0, ox) + j * dx]
+
+                p, q = view(index, 0), view(index, k)
+                dp, dq = view(depth, 0), view(depth, k)
+                with np.errstate(invalid="ignore"):
+                    ok = (p >= 0) & (q >= 0) & (
+                        np.abs(dp - dq) < limit * np.hypot(dy, dx) * np.minimum(dp, dq))
+                for j in range(1, k):
+                    ok &= view(invalid, j)
+                out.append(np.stack([p[ok], q[ok]], axis=1))
     return np.concatenate(out)
 
 
-def _join_links(labels: np.ndarray, links: np.ndarray) -> np.ndarray:
-    """Labels (-1 = noise) with the clusters that links connect joined; linked noise joins too.
+def _join_links(labels: np.ndarray, links: np.ndarray, share: float = 0.5,
+                least: int = 5, min_group: int = 30) -> np.ndarray:
+    """Labels (-1 = noise) with the clusters joined that many links connect.
+
+    First each group of noise points (connected by links) joins the cluster it has the most
+    links to (or, with at least ``min_group`` points, becomes a cluster of its own). Then two
+    clusters join when at least ``max(least, share * sqrt(n))`` links connect them, ``n``
+    being the smaller one's size (a shared border about half as long as that cluster is wide):
+    a surface that DBSCAN broke where it is seen at a grazing angle, or along the thin rim of a
+    mug, has a long one; two touching objects that a few pixels of a steep side connect have
+    a short one. Joined clusters count their links again, until no more join.
 
     Returns:
-        New labels 0..C-1, -1 for the points that stay alone.
+        New labels (not necessarily consecutive), -1 for the points that stay alone.
     """
-    count = int(labels.max()) + 1
+    labels = labels.copy()
+    a, b = labels[links[:, 0]], labels[links[:, 1]]
     alone = labels < 0
-    node = labels.copy()
-    node[alone] = count + np.arange(int(alone.sum()))
-    n = count + int(alone.sum())
-    graph = coo_matrix((np.ones(len(links)), (node[links[:, 0]], node[links[:, 1]])),
-                       shape=(n, n))
-    _, comp = connected_components(graph, directed=False)
-    out = comp[node]
-    sizes = np.bincount(out)
-    out[alone & (sizes[out] == 1)] = -1
-    _, out[out >= 0] = np.unique(out[out >= 0], return_inverse=True)
-    return out
+    if alone.any():
+        both = links[(a < 0) & (b < 0)]
+        n = len(labels)
+        graph = coo_matrix((np.ones(len(both)), (both[:, 0], both[:, 1])), shape=(n, n))
+        _, group = connected_components(graph, directed=False)
+        count = int(labels.max()) + 1
+        one = (a < 0) != (b < 0)  # a noise point linked to a clustered one
+        noisy = np.where(a[one] < 0, links[one, 0], links[one, 1])
+        target = np.where(a[one] < 0, b[one], a[one])
+        groups, gi = np.unique(group[alone], return_inverse=True)
+        votes = coo_matrix((np.ones(len(noisy)), (np.searchsorted(groups, group[noisy]),
+                                                  target)), shape=(len(groups), count)).toarray()
+        best = np.where(votes.max(axis=1) > 0, votes.argmax(axis=1), -1) if count else \
+            np.full(len(groups), -1)
+        size = np.bincount(gi)
+        fresh = (best < 0) & (size >= min_group)
+        best[fresh] = count + np.arange(int(fresh.sum()))
+        labels[alone] = best[gi]
+        a, b = labels[links[:, 0]], labels[links[:, 1]]
+    while (count := int(labels.max()) + 1) > 0:  # join, count the links again, until stable
+        between = (a >= 0) & (b >= 0) & (a != b)
+        pairs, n = np.unique(np.sort(np.stack([a[between], b[between]], axis=1), axis=1),
+                             axis=0, return_counts=True)
+        sizes = np.bincount(labels[labels >= 0], minlength=count)
+        strong = pairs[n >= np.maximum(least, share * np.sqrt(sizes[pairs].min(axis=1)))]
+        if len(strong) == 0:
+            break
+        graph = coo_matrix((np.ones(len(strong)), (strong[:, 0], strong[:, 1])),
+                           shape=(count, count))
+        _, comp = connected_components(graph, directed=False)
+        labels = np.where(labels >= 0, comp[np.maximum(labels, 0)], -1)
+        a, b = labels[links[:, 0]], labels[links[:, 1]]
+    return labels
 
 
 def _groups(labels: np.ndarray) -> list[np.ndarray]:
@@ -368,23 +425,32 @@ def _second_difference(depth: np.ndarray, axis: int) -> np.ndarray:
 
 def depth_edges(frame: RGBDFrame, ratio: float, sigmas: float = 6.0,
                 noise: float | None = None) -> np.ndarray:
-    """Pixels at a depth jump: a second difference of more than ``ratio`` footprints.
+    """Pixels at a depth jump: their 3 x 3 neighbourhood spans more than ``ratio`` footprints.
 
     The threshold is ``max(ratio, sigmas * noise)`` footprints, where ``noise`` is the frame's
     :func:`depth_noise` (measured when not given): a sensor whose depth jitters by more than a
-    footprint from pixel to pixel has only its jumps that stand out of that noise cut. A plane
-    seen at a grazing angle changes its depth fast from pixel to pixel but has no second
-    difference, so it is not cut. Both sides of a jump are marked.
+    footprint from pixel to pixel has only the jumps that stand out of that noise cut. A plane
+    seen at a grazing angle also spans many footprints, but has no second difference: a pixel
+    is cut only where a second difference of half the threshold lies in its 3 x 3
+    neighbourhood too (a jump, even one smeared over two pixels, has one on both sides), or
+    where it spans twice the threshold (a surface seen almost edge-on, as unreliable).
 
     Cutting them keeps "flying pixels" between a front object and what is behind it from
     bridging two clusters; :func:`refine_labels` gives them back to the masks.
     """
     noise = depth_noise(frame) if noise is None else noise
     threshold = max(ratio, sigmas * noise) / frame.intrinsics.fx
-    depth = np.where(frame.valid, frame.depth, np.nan).astype(np.float64)
-    with np.errstate(invalid="ignore"):
-        jump = [np.abs(_second_difference(depth, axis)) > threshold * depth for axis in (0, 1)]
-    return frame.valid & (jump[0] | jump[1])
+    valid = frame.valid
+    depth = np.where(valid, frame.depth, np.nan).astype(np.float64)
+    fill = np.nan_to_num(depth, nan=0.0)
+    footprint = np.ones((3, 3), bool)
+    high = ndimage.maximum_filter(np.where(valid, fill, -np.inf), footprint=footprint)
+    low = ndimage.minimum_filter(np.where(valid, fill, np.inf), footprint=footprint)
+    second = np.fmax(np.abs(_second_difference(depth, 0)), np.abs(_second_difference(depth, 1)))
+    bend = ndimage.maximum_filter(np.nan_to_num(second, nan=0.0), footprint=footprint)
+    span = high - low
+    return valid & (span > threshold * fill) & (
+        (bend > 0.5 * threshold * fill) | (span > 2.0 * threshold * fill))
 
 
 def split_by_color(
@@ -591,19 +657,23 @@ def _fill_enclosed(labels: np.ndarray, frame: RGBDFrame, heights: np.ndarray,
     candidate = top >= share * np.maximum(total, 1)
     candidate[0] = False
     candidate[edge] = False
+    seen = valid & candidate[regions]
+    if not seen.any():
+        return labels  # no depth at all: the invalid-hole rule of refine_labels decides
     chroma = _chromaticity(frame.rgb.reshape(-1, 3)).reshape(frame.rgb.shape[:2] + (2,))
     table = _chromaticity(np.asarray(table_color, dtype=np.float64).reshape(1, 3))[0]
-    height = np.nan_to_num(heights, nan=-1.0)
-    for region in np.flatnonzero(candidate):
-        inside = regions == region
-        seen = inside & valid
-        if not seen.any():
-            continue  # no depth at all: the invalid-hole rule above decides
-        mine = _chromaticity(frame.rgb[labels == best[region]]).mean(axis=0)
-        colour = chroma[seen].mean(axis=0)
-        high = float(np.median(height[seen])) > grow_height
-        if high or np.linalg.norm(colour - mine) < np.linalg.norm(colour - table):
-            labels[inside] = best[region]
+    ids = np.flatnonzero(candidate)
+    ids = ids[np.bincount(regions[seen], minlength=count + 1)[ids] > 0]
+    colour = np.stack([ndimage.mean(chroma[..., c], regions * seen, ids) for c in (0, 1)], 1)
+    height = np.asarray(ndimage.median(np.nan_to_num(heights, nan=-1.0), regions * seen, ids))
+    owned = np.where(labels > 0, labels, 0)
+    mine = np.stack([ndimage.mean(chroma[..., c], owned, best[ids]) for c in (0, 1)], 1)
+    fill = (height > grow_height) | (np.linalg.norm(colour - mine, axis=1)
+                                     < np.linalg.norm(colour - table, axis=1))
+    to = np.zeros(count + 1, dtype=labels.dtype)
+    to[ids[fill]] = best[ids[fill]]
+    target = to[regions] > 0
+    labels[target] = to[regions][target]
     return labels
 
 
