@@ -335,6 +335,14 @@ class SimDriver(Driver):
             error = np.abs(self.qpos() - target)
             if error.max() > self.reach_tolerance:
                 self.hold()
+                if segment.guarded and max_force > 0.2 * segment.force_threshold:
+                    # The position controller's stiffness capped the force below the
+                    # threshold, but a guarded move held back by a contact has found it.
+                    reason = (
+                        f"contact: blocked at {max_force:.1f} N"
+                        f" (below the {segment.force_threshold:.1f} N threshold)"
+                    )
+                    return self._result(segment, "stopped", max_force, reason, elapsed, 1.0)
                 j = int(error.argmax())
                 reason = (
                     f"did not reach the end: {self.limits.names[j]} is {error[j]:.3f} rad off"

@@ -1,0 +1,109 @@
+"""``simify execute PLAN``: carry a plan out on a simulated, imagined or real Panda."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+DRIVER_NAMES = ("sim", "dry-run", "franka")
+
+
+def add_commands(sub) -> None:
+    """Register ``execute`` on the ``simify`` sub-parser collection."""
+    cmd = sub.add_parser(
+        "execute",
+        help="execute a plan with the Panda: grasps, mplib plans, toppra timing, a driver",
+    )
+    cmd.add_argument("plan", help="plan.json from simify optimize")
+    cmd.add_argument("--scene", default=None, help="scene directory (default: the plan's own)")
+    cmd.add_argument("--driver", default="sim", choices=DRIVER_NAMES)
+    cmd.add_argument("--speed", type=float, default=0.5, help="speed factor in (0, 1]")
+    cmd.add_argument(
+        "--base-pose",
+        type=float,
+        nargs=3,
+        metavar=("X", "Y", "YAW"),
+        default=None,
+        help="robot base on the table (m, m, rad); default: chosen beside the objects",
+    )
+    cmd.add_argument("--host", default=None, help="the arm's address (franka driver)")
+    cmd.add_argument("--out", default=None, help="folder for execution.json (and trajectories)")
+    cmd.add_argument("--seed", type=int, default=0, help="grasp sampling seed")
+    cmd.set_defaults(func=cmd_execute)
+
+
+def _scene_dir(plan: dict, scene: str | None) -> Path:
+    from simify_gym.builtin import BUILTIN_SCENES, builtin_scene_dir
+
+    if scene is not None:
+        return Path(scene)
+    if plan["scene"].get("path"):
+        return Path(plan["scene"]["path"])
+    name = plan["scene"]["name"]
+    if name in BUILTIN_SCENES:
+        return builtin_scene_dir(name)
+    raise ValueError(f"the plan names no scene folder; pass --scene (scene {name!r})")
+
+
+def cmd_execute(args) -> int:
+    """Execute; bad input exits with status 2 and a line naming what is wrong."""
+    import math
+
+    import numpy as np
+
+    from robot.drivers import make_driver
+    from robot.drivers.base import DriverError
+    from robot.executor import ExecuteConfig, Executor
+    from simify_gym.errors import FileFieldError
+    from simify_gym.files import atomic_write_text
+    from simify_gym.plan import check_plan_scene, load_plan
+    from simify_gym.scene_format import load_scene
+
+    out = Path(args.out) if args.out else Path(args.plan).resolve().parent / "execution"
+    try:
+        if not 0 < args.speed <= 1:
+            raise ValueError(f"--speed must be in (0, 1], got {args.speed}")
+        plan = load_plan(args.plan)
+        scene = load_scene(_scene_dir(plan, args.scene))
+        check_plan_scene(plan, scene, args.plan)
+        kwargs = {}
+        if args.driver == "dry-run":
+            kwargs["path"] = out / "trajectories.json"
+        base = None
+        if args.base_pose is not None:
+            x, y, yaw = args.base_pose
+            base = np.array([x, y, scene.table.top_z, math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)])
+        if args.driver == "franka":
+            if base is None or args.host is None:
+                raise ValueError("the franka driver needs --host and --base-pose (the arm's place)")
+            from robot.motion import Planner
+
+            planner = Planner(base)
+            kwargs.update(
+                host=args.host,
+                fk=planner.fk,
+                # The planned contact of a guarded descent is allowed; anything else is not.
+                collision_check=lambda qs, seg: np.array(
+                    [not seg.guarded and bool(planner.collisions(q)) for q in qs]
+                ),
+            )
+        driver = make_driver(args.driver, **kwargs)
+        config = ExecuteConfig(speed=args.speed, seed=args.seed)
+        report = Executor(scene, driver, base, config).run(plan)
+    except (FileFieldError, DriverError, ValueError, ImportError) as exc:
+        print(f"simify execute: error: {exc}", file=sys.stderr)
+        return 2
+    data = report.to_dict()
+    atomic_write_text(out / "execution.json", json.dumps(data, indent=2) + "\n")
+    placed = sum(o.ok for o in report.objects)
+    print(f"placed {placed} of {len(plan['order'])} objects with the {report.driver} driver")
+    for o in report.objects:
+        print(f"  {o.name}: {'placed' if o.ok else 'failed at ' + o.stage} {o.reason}".rstrip())
+    if report.executed_score is not None:
+        print(
+            f"executed task score {report.executed_score:.1f} %"
+            f" (plan expected {report.expected_score:.1f} %)"
+        )
+    print(f"wrote {out / 'execution.json'}")
+    return 0 if placed == len(plan["order"]) else 1

@@ -1,0 +1,372 @@
+"""Carry a plan into motion: per object, grasps, a planned pick-and-place, execution, checks.
+
+For each object in the plan's order: read where it is now (the driver), sample antipodal grasps
+on its complete mesh, keep those that are collision-free at the pick and at the place, plan the
+eight segments with mplib for the best reachable ones, execute them (the descent guarded by the
+contact force), and check what happened. Each object reports the stage it reached — planning,
+grasp, transfer, placement — and why it stopped there. At the end the task reward of the poses
+the objects came to rest in is compared with the plan's expected score.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from robot.drivers.base import Driver
+from robot.grasps import filter_pick_place, rank_grasps, sample_grasps, world_parts
+from robot.motion import (
+    BoxObstacle,
+    Obstacles,
+    Planner,
+    mesh_points,
+    plan_pick_and_place,
+    plan_retreat,
+    table_box,
+)
+from robot.trajectory import STAGES, ObjectMotion, Segment, TimedTrajectory
+from simify_gym.scene_format import SceneSpec
+from simify_gym.tasks import SettledScene, make_task
+
+#: The Panda's ready pose (ManiSkill's rest keyframe), rad.
+READY = np.array([0.0, np.pi / 8, 0.0, -5 * np.pi / 8, 0.0, 3 * np.pi / 4, np.pi / 4])
+SHOULDER_HEIGHT = 0.333  # m above the base: where the Panda's reach is measured from
+BASE_CLEARANCE = 0.12  # m between the base and any object's footprint
+
+
+@dataclass
+class ExecuteConfig:
+    """How to execute.
+
+    Attributes:
+        speed: Speed factor of every motion (0 < speed <= 1).
+        grasp_samples: Contact samples per object for the grasp sampler.
+        grasps_to_try: Best grasps handed to the planner, per object, before giving up.
+        place_tolerance: An object resting farther than this from its goal (m) failed at
+            placement.
+        settle_time: Seconds to let the scene settle after each release (sim).
+        seed: Seed of the grasp sampling.
+    """
+
+    speed: float = 0.5
+    grasp_samples: int = 400
+    grasps_to_try: int = 8
+    place_tolerance: float = 0.03
+    settle_time: float = 1.0
+    seed: int = 0
+
+
+@dataclass
+class ObjectOutcome:
+    """What happened to one object.
+
+    Attributes:
+        name: The object.
+        stage: The last stage reached (:data:`robot.trajectory.STAGES`), ``"done"`` if placed.
+        ok: Placed within tolerance.
+        reason: Why it stopped (empty when ok).
+        grasps: Grasps sampled / collision-free / tried by the planner.
+        planning_seconds: Time spent sampling grasps and planning.
+        position_error: Distance of the resting object from its goal (m), NaN if unknown.
+        segments: The driver's per-segment results.
+    """
+
+    name: str
+    stage: str
+    ok: bool
+    reason: str = ""
+    grasps: tuple[int, int, int] = (0, 0, 0)
+    planning_seconds: float = 0.0
+    position_error: float = math.nan
+    segments: list[dict[str, Any]] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready fields."""
+        return {
+            "name": self.name,
+            "stage": self.stage,
+            "ok": self.ok,
+            "reason": self.reason,
+            "grasps": {"sampled": self.grasps[0], "free": self.grasps[1], "tried": self.grasps[2]},
+            "planning_seconds": self.planning_seconds,
+            "position_error_m": None if math.isnan(self.position_error) else self.position_error,
+            "segments": self.segments,
+        }
+
+
+@dataclass
+class ExecutionReport:
+    """The whole execution."""
+
+    driver: str
+    objects: list[ObjectOutcome]
+    base_pose: np.ndarray
+    executed_reward: float | None
+    executed_score: float | None
+    expected_score: float
+    seconds: float
+    motions: list[ObjectMotion] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready fields."""
+        return {
+            "driver": self.driver,
+            "base_pose": [float(v) for v in self.base_pose],
+            "objects": [o.to_dict() for o in self.objects],
+            "executed_reward": self.executed_reward,
+            "executed_score": self.executed_score,
+            "expected_score": self.expected_score,
+            "seconds": self.seconds,
+        }
+
+
+def goal_poses(plan: dict[str, Any]) -> dict[str, np.ndarray]:
+    """Goal pose ``[x, y, z, qw, qx, qy, qz]`` of each object of a plan."""
+    return {
+        o["name"]: np.array([*o["goal_pose"]["p"], *o["goal_pose"]["q"]], dtype=np.float64)
+        for o in plan["objects"]
+    }
+
+
+def choose_base_pose(scene: SceneSpec, goals: dict[str, np.ndarray]) -> np.ndarray:
+    """Where to stand the arm: close to every pick and place, clear of every object.
+
+    Candidates lie on circles around the centre of the picks and places; the one whose farthest
+    pick or place (measured from the shoulder) is nearest wins, facing that centre.
+    """
+    targets = [o.initial_pose.as_array()[:3] for o in scene.movable] + [
+        g[:3] for g in goals.values()
+    ]
+    targets = np.array(targets)
+    centre = targets[:, :2].mean(axis=0)
+    footprints = [
+        (o.initial_pose.as_array()[:2], float(np.linalg.norm(o.visual.extents[:2])) / 2)
+        for o in scene.objects
+    ] + [(g[:2], 0.05) for g in goals.values()]
+    best, best_reach = None, math.inf
+    for radius in (0.35, 0.45, 0.55, 0.65):
+        for angle in np.linspace(-np.pi, np.pi, 24, endpoint=False):
+            xy = centre + radius * np.array([np.cos(angle), np.sin(angle)])
+            if any(np.linalg.norm(xy - c) < r + BASE_CLEARANCE for c, r in footprints):
+                continue
+            shoulder = np.array([*xy, scene.table.top_z + SHOULDER_HEIGHT])
+            reach = float(np.linalg.norm(targets - shoulder, axis=1).max())
+            if reach < best_reach:
+                best, best_reach = xy, reach
+    if best is None:
+        raise ValueError("no room beside the objects for the robot base; pass a base pose")
+    yaw = math.atan2(*(centre - best)[::-1])
+    return np.array(
+        [best[0], best[1], scene.table.top_z, math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+    )
+
+
+def _obstacles(scene: SceneSpec, poses: dict[str, np.ndarray], skip: str) -> tuple[Obstacles, list]:
+    """Planner obstacles (the table, other objects as points) and grasp-filter parts."""
+    points, parts = [], []
+    for obj in scene.objects:
+        if obj.name == skip:
+            continue
+        pose = poses[obj.name]
+        points.append(mesh_points(obj.visual, pose, spacing=0.01))
+        parts += world_parts(obj.convex_parts, pose)
+    cloud = np.concatenate(points) if points else None
+    return Obstacles(boxes=[table_box(scene.table.top_z)], points=cloud), parts
+
+
+def _held_box(obj, pose: np.ndarray) -> BoxObstacle:
+    """The object's bounding box at ``pose`` (the planner attaches it to the hand)."""
+    low, high = obj.visual.bounds
+    centre = (low + high) / 2
+    from simify_gym.geometry import transform_points
+
+    world = transform_points(pose, centre[None])[0]
+    return BoxObstacle(obj.name, tuple(float(v) for v in high - low), (*world, *pose[3:]))
+
+
+class Executor:
+    """Executes plans on one driver.
+
+    Args:
+        scene: The scene the plan was made for.
+        driver: A driver (``sim``, ``dry-run``, ``franka``); :meth:`run` starts and closes it.
+        base_pose: The robot base pose; default :func:`choose_base_pose`.
+        config: Speeds, grasp budget, tolerances.
+        log: Progress lines (None: quiet).
+    """
+
+    def __init__(
+        self,
+        scene: SceneSpec,
+        driver: Driver,
+        base_pose: np.ndarray | None = None,
+        config: ExecuteConfig | None = None,
+        log: Callable[[str], None] | None = print,
+    ):
+        self.scene = scene
+        self.driver = driver
+        self.base_pose = None if base_pose is None else np.asarray(base_pose, dtype=float)
+        self.config = config or ExecuteConfig()
+        self.say = log or (lambda _: None)
+        self.observes = driver.name != "dry-run"  # a dry run moves nothing: no outcome checks
+
+    def run(self, plan: dict[str, Any]) -> ExecutionReport:
+        """Execute every object of the plan in order; stops at the first failed object."""
+        start = time.perf_counter()
+        goals = goal_poses(plan)
+        base = self.base_pose if self.base_pose is not None else choose_base_pose(self.scene, goals)
+        if hasattr(self.driver, "base_pose"):
+            self.driver.base_pose = base
+        planner = Planner(base)
+        self.driver.start(self.scene, READY)
+        q = READY.copy()
+        outcomes: list[ObjectOutcome] = []
+        motions: list[ObjectMotion] = []
+        try:
+            for name in plan["order"]:
+                outcome, motion, q = self._one(planner, name, goals, q)
+                outcomes.append(outcome)
+                if motion is not None:
+                    motions.append(motion)
+                self.say(
+                    f"{name}: {'placed' if outcome.ok else 'failed at ' + outcome.stage}"
+                    + (f" ({outcome.reason})" if outcome.reason else "")
+                )
+                if not outcome.ok:
+                    break
+            reward, score = self._score()
+        finally:
+            self.driver.close()
+        expected = float(plan["expected"]["task_score_mean"])
+        return ExecutionReport(
+            self.driver.name,
+            outcomes,
+            base,
+            reward,
+            score,
+            expected,
+            time.perf_counter() - start,
+            motions,
+        )
+
+    # ------------------------------------------------------------------ one object
+    def _poses(self) -> dict[str, np.ndarray]:
+        return {o.name: self.driver.object_pose(o.name) for o in self.scene.objects}
+
+    def _one(self, planner: Planner, name: str, goals: dict, q: np.ndarray):
+        cfg = self.config
+        obj = self.scene.object(name)
+        t0 = time.perf_counter()
+        poses = self._poses()
+        pick, goal = poses[name], goals[name]
+        obstacles, pick_parts = _obstacles(self.scene, poses, skip=name)
+        place_poses = dict(poses)
+        place_poses[name] = goal
+        _, place_parts = _obstacles(self.scene, place_poses, skip=name)
+        grasps = sample_grasps(
+            obj.visual,
+            num_samples=cfg.grasp_samples,
+            seed=cfg.seed,
+            center_of_mass=obj.center_of_mass,
+        )
+        free = filter_pick_place(
+            grasps, pick, pick_parts, goal, place_parts, table_z=self.scene.table.top_z
+        )
+        ranked = rank_grasps(
+            free,
+            reachable=lambda pose: planner.ik(pose) is not None,
+            object_poses=[pick, goal],
+            limit=cfg.grasps_to_try,
+        )
+        planner.set_obstacles(obstacles)
+        motion, failure = None, "no collision-free, reachable grasp"
+        tried = 0
+        for grasp in ranked:
+            tried += 1
+            result = plan_pick_and_place(
+                planner,
+                q,
+                grasp.world_pose(pick),
+                grasp.world_pose(goal),
+                obstacles,
+                speed=cfg.speed,
+                held_object=_held_box(obj, pick),
+                object_name=name,
+            )
+            if isinstance(result, ObjectMotion):
+                motion = result
+                break
+            failure = str(result)
+        counts = (len(grasps), len(free), tried)
+        planning = time.perf_counter() - t0
+        if motion is None:
+            outcome = ObjectOutcome(name, "planning", False, failure, counts, planning)
+            return outcome, None, q
+        outcome, q = self._execute(planner, motion, name, pick, goal, counts, planning)
+        return outcome, motion, q
+
+    def _execute(self, planner, motion: ObjectMotion, name, pick, goal, counts, planning):
+        results = []
+        q = motion.segments[0].trajectory.qpos[0]
+
+        def failed(stage: str, reason: str):
+            return self._failed(name, stage, reason, counts, planning, results), q
+
+        for segment in motion.segments:
+            stopped = any(r.segment == "descent" and r.status == "stopped" for r in results)
+            if segment.name == "release" and stopped:
+                # Contact reached early: open the hand where the arm stopped.
+                segment = Segment("release", None, gripper=segment.gripper)
+            if segment.name == "retreat" and stopped:
+                # The guard stopped the descent early: retreat from where the arm is.
+                retreat = plan_retreat(planner, q, 0.08, speed=self.config.speed)
+                if not isinstance(retreat, TimedTrajectory):
+                    return failed("placement", f"retreat after the guarded stop: {retreat}")
+                segment = Segment("retreat", retreat, gripper=segment.gripper)
+            result = self.driver.execute(segment)
+            results.append(result)
+            q = np.asarray(result.qpos, dtype=float)
+            if not result.ok:
+                return failed(result.stage, result.reason)
+            if self.observes and segment.name == "lift":
+                lifted = self.driver.object_pose(name)[2] - pick[2]
+                if lifted < 0.05:
+                    return failed(
+                        "grasp",
+                        f"object not in the hand after the lift (rose {lifted * 100:.1f} cm)",
+                    )
+        error = math.nan
+        if self.observes:
+            if hasattr(self.driver, "hold"):
+                self.driver.hold(self.config.settle_time)
+            error = float(np.linalg.norm(self.driver.object_pose(name)[:3] - goal[:3]))
+            if error > self.config.place_tolerance:
+                outcome, q = failed("placement", f"rests {error * 100:.1f} cm from its goal")
+                outcome.position_error = error
+                return outcome, q
+        outcome = ObjectOutcome(
+            name, "done", True, "", counts, planning, error, [r.to_dict() for r in results]
+        )
+        return outcome, q
+
+    @staticmethod
+    def _failed(name, stage, reason, counts, planning, results) -> ObjectOutcome:
+        assert stage in STAGES, stage
+        return ObjectOutcome(
+            name, stage, False, reason, counts, planning, segments=[r.to_dict() for r in results]
+        )
+
+    def _score(self) -> tuple[float | None, float | None]:
+        """The task reward and score of where the objects came to rest (None on a dry run)."""
+        if not self.observes:
+            return None, None
+        task = make_task(self.scene)
+        poses = np.stack([self.driver.object_pose(o.name) for o in self.scene.dynamic])[None]
+        fell = poses[..., 2] < self.scene.table.top_z - 0.05
+        reward = float(task.reward(SettledScene(poses=poses, fell=fell))[0])
+        return reward, float(task.score(np.array([reward]))[0])
