@@ -1,0 +1,112 @@
+"""Executing optimised plans with the simulated Panda: stage reached, score, planning time.
+
+Run: ``python benchmarks/execution.py [--seeds 10] [--num-envs 512 --generations 12]``.
+
+For each built-in task, ``simify optimize`` makes one plan (seed 0); the plan is then executed
+``--seeds`` times by the ``sim`` driver (the seed drives the grasp sampling; mplib's planners
+are not seeded). Reported: the paper-style failure-stage table (the stage each object reached),
+the executed task score against the plan's expected score, and planning time per object.
+Targets: every object placed in at least 8 of 10 seeds; executed score within 15 points of the
+expected one; planning under 2 s per object on one core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from robot.drivers import make_driver
+from robot.executor import ExecuteConfig, Executor
+from simify_gym.builtin import builtin_scene_dir
+from simify_gym.cli import main as simify
+from simify_gym.plan import load_plan
+from simify_gym.scene_format import load_scene
+
+RESULTS = Path(__file__).resolve().parent / "results"
+TASKS = {
+    "stacking": "Simify-Stacking",
+    "cantilever": "Simify-Cantilever",
+    "dominoes": "Simify-Dominoes",
+}
+STAGE_ORDER = ("planning", "grasp", "transfer", "placement", "done")
+
+
+def make_plan(task: str, folder: Path, num_envs: int, generations: int) -> dict:
+    args = ["optimize", TASKS[task], "--num-envs", str(num_envs), "--generations", str(generations)]
+    assert simify([*args, "--out", str(folder), "--quiet"]) == 0
+    return load_plan(folder / "plan.json")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tasks", nargs="+", choices=list(TASKS), default=list(TASKS))
+    parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--num-envs", type=int, default=512)
+    parser.add_argument("--generations", type=int, default=12)
+    parser.add_argument("--out", type=Path, default=RESULTS / "execution.json")
+    args = parser.parse_args()
+
+    runs, summary = [], {}
+    for task in args.tasks:
+        scene = load_scene(builtin_scene_dir(task))
+        with tempfile.TemporaryDirectory() as tmp:
+            plan = make_plan(task, Path(tmp), args.num_envs, args.generations)
+        stages: dict[str, Counter] = {name: Counter() for name in plan["order"]}
+        scores, planning = [], []
+        for seed in range(args.seeds):
+            start = time.perf_counter()
+            report = Executor(
+                scene, make_driver("sim"), config=ExecuteConfig(seed=seed), log=None
+            ).run(plan)
+            seconds = time.perf_counter() - start
+            reached = {o.name: o.stage for o in report.objects}
+            for name in plan["order"]:
+                stages[name][reached.get(name, "not tried")] += 1
+            planning += [o.planning_seconds for o in report.objects]
+            scores.append(report.executed_score)
+            runs.append({"task": task, "seed": seed, "seconds": seconds, **report.to_dict()})
+            print(
+                f"{task:10s} seed {seed}: "
+                + ", ".join(f"{n} {s}" for n, s in reached.items())
+                + f"; score {report.executed_score:.1f} % (expected {report.expected_score:.1f} %)"
+                f" in {seconds:.1f} s",
+                flush=True,
+            )
+        expected = float(plan["expected"]["task_score_mean"])
+        summary[task] = {
+            "expected_score": expected,
+            "executed_score_mean": float(np.mean(scores)),
+            "executed_score_std": float(np.std(scores)),
+            "placed_per_object": {n: c["done"] for n, c in stages.items()},
+            "stages": {n: dict(c) for n, c in stages.items()},
+            "planning_s_median": float(np.median(planning)),
+            "planning_s_max": float(np.max(planning)),
+        }
+
+    print("\n| task | object | " + " | ".join(STAGE_ORDER) + " | not tried |")
+    print("|---|---|" + "---:|" * (len(STAGE_ORDER) + 1))
+    for task, s in summary.items():
+        for name, counts in s["stages"].items():
+            cells = [str(counts.get(k, 0)) for k in (*STAGE_ORDER, "not tried")]
+            print(f"| {task} | {name} | " + " | ".join(cells) + " |")
+    print("\n| task | expected score | executed score | planning per object (median / max) |")
+    print("|---|---:|---:|---:|")
+    for task, s in summary.items():
+        print(
+            f"| {task} | {s['expected_score']:.1f} | {s['executed_score_mean']:.1f}"
+            f" ± {s['executed_score_std']:.1f} | {s['planning_s_median']:.2f} /"
+            f" {s['planning_s_max']:.2f} s |"
+        )
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps({"summary": summary, "runs": runs}, indent=2) + "\n")
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
