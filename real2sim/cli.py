@@ -25,7 +25,13 @@ def add_commands(sub) -> None:
     cmd.add_argument("--task", default="stacking", choices=TASKS)
     cmd.add_argument("--roles", default=None, help="roles.json: roles, names, task overrides")
     cmd.add_argument("--segmenter", default="geometric", help="geometric, masks or sam2")
-    cmd.add_argument("--masks", default=None, help="mask folder (with --segmenter masks)")
+    cmd.add_argument(
+        "--masks",
+        nargs="+",
+        default=None,
+        help="mask folder, one per view (with --segmenter masks); a scene's stages/masks reruns"
+        " the later stages on its segmentation",
+    )
     cmd.add_argument("--completer", default="geometric", help="geometric, tsdf or image_to_3d")
     cmd.add_argument("--physics", default=None, help="physics.json: density, friction, overrides")
     cmd.add_argument("--no-refine", action="store_true", help="skip the ICP pose refinement")
@@ -47,7 +53,7 @@ def cmd_real2sim(args) -> int:
         if args.masks is not None:
             if args.segmenter != "masks":
                 raise Real2SimError("--masks", "-", "needs --segmenter masks")
-            segmenter_config["path"] = args.masks
+            segmenter_config["path"] = args.masks[0] if len(args.masks) == 1 else args.masks
         physics = PhysicsConfig()
         if args.physics is not None:
             path = Path(args.physics)

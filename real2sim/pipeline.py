@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import trimesh
 
@@ -248,6 +249,17 @@ def _write_stages(folder: Path, result: Real2SimResult) -> None:
         table_extent=seg.table_extent,
         camera_poses=np.stack([f.camera_pose for f in seg.frames]),
     )
+    # The masks again in the "masks" backend's layout: rerunning with ``--segmenter masks
+    # --masks DIR/stages/masks`` repeats every later stage on this very segmentation.
+    names = {str(o.number): o.name for o in result.objects}
+    for v in range(len(seg.frames)):
+        view = folder / "masks" / (f"view_{v}" if len(seg.frames) > 1 else "")
+        view.mkdir(parents=True, exist_ok=True)
+        labels = np.zeros(seg.objects[0].masks[v].shape, dtype=np.uint16)
+        for o in seg.objects:
+            labels[o.masks[v]] = o.number
+        cv2.imwrite(str(view / "labels.png"), labels)
+        (view / "names.json").write_text(json.dumps(names, indent=2) + "\n")
     for obj in result.objects:
         trimesh.PointCloud(obj.points).export(folder / f"object_{obj.number}_points.ply")
         obj.mesh.export(folder / f"object_{obj.number}_mesh.obj")

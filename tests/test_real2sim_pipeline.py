@@ -80,6 +80,24 @@ def test_report_and_stage_outputs(scene_dir):
     assert (scene_dir / "stages" / "object_1_mesh.obj").exists()
 
 
+def test_rerun_after_segmentation_from_saved_masks(input_dir, scene_dir, tmp_path):
+    """stages/masks feeds the masks backend: the later stages rerun on the same objects."""
+    masks = scene_dir / "stages" / "masks"
+    out = tmp_path / "again"
+    physics = tmp_path / "physics.json"  # one hull per object: CoACD on open TSDF meshes is slow
+    physics.write_text(json.dumps({"decomposition": "convex_hull"}))
+    code = main(["real2sim", str(input_dir), "--out", str(out), "--segmenter", "masks",
+                 "--masks", str(masks), "--completer", "tsdf", "--physics", str(physics),
+                 "--quiet"])  # fmt: skip
+    assert code == 0
+    first, again = load_scene(scene_dir), load_scene(out)
+    assert [o.name for o in again.objects] == [o.name for o in first.objects]
+    for a, b in zip(first.objects, again.objects):
+        np.testing.assert_allclose(a.initial_pose.p[:2], b.initial_pose.p[:2], atol=0.01)
+    fits = json.loads((out / "report" / "report.json").read_text())["objects"]
+    assert {r["fit"] for r in fits} == {"tsdf"}
+
+
 def test_cli_with_roles(input_dir, tmp_path, capsys):
     roles = tmp_path / "roles.json"
     roles.write_text(json.dumps({"roles": {"2": "target"}, "names": {"1": "box", "2": "can"}}))
