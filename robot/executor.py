@@ -37,6 +37,7 @@ from simify_gym.tasks import SettledScene, make_task
 #: ManiSkill's rest keyframe holds the hand 62 cm out and 17 cm up, among the objects.
 READY = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
 SHOULDER_HEIGHT = 0.333  # m above the base: where the Panda's reach is measured from
+MIN_REACH = 0.35  # m: picks and places closer to the base (horizontally) are hard to reach
 BASE_CLEARANCE = 0.12  # m between the base and any object's footprint
 LIFT = np.array([0.0, 0.0, 0.10, 0.0, 0.0, 0.0, 0.0])  # the planner's lift and hover height
 
@@ -159,6 +160,9 @@ def choose_base_pose(scene: SceneSpec, goals: dict[str, np.ndarray]) -> np.ndarr
                 continue
             shoulder = np.array([*xy, scene.table.top_z + SHOULDER_HEIGHT])
             reach = float(np.linalg.norm(targets - shoulder, axis=1).max())
+            # The arm cannot fold onto itself: keep every target out of the base's dead zone.
+            near = float(np.linalg.norm(targets[:, :2] - xy, axis=1).min())
+            reach += max(0.0, MIN_REACH - near) * 4.0
             if reach < best_reach:
                 best, best_reach = xy, reach
     if best is None:
