@@ -1,6 +1,7 @@
 """The executor end to end: a box placed by the simulated Panda; failures; the CLI."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -126,3 +127,36 @@ def test_cli_refuses_a_plan_of_another_scene(tmp_path, capsys):
                  "--driver", "dry-run"])  # fmt: skip
     assert code == 2
     assert "refusing" in capsys.readouterr().err
+
+
+def test_execute_real_example_rehearses_from_a_frame(tmp_path, monkeypatch):
+    """examples/execute_real.py --dry-run: poses from a rendered frame, commands checked."""
+    import runpy
+    import sys
+
+    from real2sim.frames import Intrinsics, look_at
+    from real2sim.inputs import write_input
+    from real2sim.rendering import render
+    from simify_gym.geometry import transform_points
+
+    scene = box_scene(tmp_path)
+    table = trimesh.creation.box((1.0, 1.0, 0.04))
+    table.apply_translation((0, 0, -0.02))
+    box = scene.objects[0].visual.copy()
+    box.vertices = transform_points(scene.objects[0].initial_pose.as_array(), box.vertices)
+    intrinsics = Intrinsics(fx=300, fy=300, cx=160, cy=120, width=320, height=240)
+    frame = render([table, box], intrinsics, look_at((0.1, -0.6, 0.5), (0, -0.1, 0))).frame
+    write_input(tmp_path / "frame", [frame])
+    args = ["--num-envs", "8", "--generations", "1", "--no-validation", "--workers", "1"]
+    out = tmp_path / "opt"
+    assert main(["optimize", "Simify-Scene", "--scene", str(scene.root), *args,
+                 "--out", str(out), "--quiet"]) == 0  # fmt: skip
+    monkeypatch.setattr(sys, "argv", [
+        "execute_real.py", str(out / "plan.json"), "--scene", str(scene.root),
+        "--frame", str(tmp_path / "frame"), "--base-pose", "-0.5", "0", "0", "--dry-run",
+        "--out", str(tmp_path / "real")])  # fmt: skip
+    example = Path(__file__).resolve().parents[1] / "examples" / "execute_real.py"
+    runpy.run_path(str(example), run_name="__main__")
+    report = json.loads((tmp_path / "real" / "execution.json").read_text())
+    assert report["driver"] == "dry-run" and report["objects"][0]["ok"]
+    assert validate_file(tmp_path / "real" / "trajectories.json") == []
