@@ -49,7 +49,9 @@ class ExecuteConfig:
     Attributes:
         speed: Speed factor of every motion (0 < speed <= 1).
         grasp_samples: Contact samples per object for the grasp sampler.
-        grasps_to_try: Best grasps handed to the planner, per object, before giving up.
+        grasps_to_try: Best reachable grasps handed to the planner, per object.
+        rank_pool: Test at most this many of the best collision-free grasps for reachability
+            (None: all).
         place_tolerance: An object released farther than this from its goal (m) failed at
             placement.
         settle_time: Seconds to let the scene settle after each release (sim).
@@ -58,7 +60,8 @@ class ExecuteConfig:
 
     speed: float = 0.5
     grasp_samples: int = 400
-    grasps_to_try: int = 16
+    grasps_to_try: int = 8
+    rank_pool: int | None = None
     place_tolerance: float = 0.03
     settle_time: float = 1.0
     seed: int = 0
@@ -284,13 +287,7 @@ class Executor:
         free = filter_pick_place(
             grasps, pick, pick_parts, goal, place_parts, table_z=self.scene.table.top_z
         )
-        ranked = rank_grasps(
-            free,
-            reachable=lambda pose: planner.ik(pose) is not None,
-            # the object where it is and where it goes, and 10 cm above both (lift, hover)
-            object_poses=[pick, goal, pick + LIFT, goal + LIFT],
-            limit=cfg.grasps_to_try,
-        )
+        ranked = self._rank(planner, free, pick, goal)
         planner.set_obstacles(obstacles)
         motion, failure = None, "no collision-free, reachable grasp"
         tried = 0
@@ -366,6 +363,24 @@ class Executor:
             name, "done", True, "", counts, planning, error, [r.to_dict() for r in results]
         )
         return outcome, q
+
+    def _rank(self, planner: Planner, free: list, pick: np.ndarray, goal: np.ndarray) -> list:
+        """The best grasps the arm reaches at the pick, the place and 10 cm above both.
+
+        Reachability is an IK query per pose (about 17 ms when it fails), and it dominates the
+        planning time. Measured on Cantilever's smoothie bottle: fewer IK restarts (4 or 8
+        instead of 20) or testing only the best 48-200 grasps found no reachable grasp at all,
+        and testing the poses above the place first was slower (22 s instead of 13 s).
+        """
+        pool = sorted(free, key=lambda g: -g.quality)
+        if self.config.rank_pool is not None:
+            pool = pool[: self.config.rank_pool]
+        return rank_grasps(
+            pool,
+            reachable=lambda pose: planner.ik(pose) is not None,
+            object_poses=[pick, goal, pick + LIFT, goal + LIFT],
+            limit=self.config.grasps_to_try,
+        )
 
     @staticmethod
     def _failed(name, stage, reason, counts, planning, results) -> ObjectOutcome:
