@@ -30,7 +30,7 @@ from real2sim.inputs import load_input
 from real2sim.observations import Segmentation
 from real2sim.physics import PhysicalProperties, PhysicsConfig, physical_properties
 from real2sim.refine import refine_pose
-from real2sim.roles import Roles, TaskObject, default_task
+from real2sim.roles import Roles, TaskObject, check_task_roles, default_task
 from real2sim.segmentation import make_segmenter
 
 
@@ -141,7 +141,17 @@ def run_real2sim(
     say(f"segmentation ({config.segmenter}): {count} objects in {seconds['segmentation']:.1f} s")
     for line in segmentation.skipped:
         say(f"  skipped: {line}")
-    config.roles.check(count)
+    try:
+        config.roles.check(count)
+        check_task_roles(config.task, config.roles, count)
+    except Real2SimError as exc:
+        # The user needs the objects' numbers to write roles.json: leave the numbered masks
+        # beside the (unwritten) scene folder.
+        preview = out_dir.with_name(out_dir.name + "-masks.png")
+        report.write_masks_preview(preview, segmentation)
+        raise Real2SimError(
+            exc.file, exc.field, f"{exc.reason}; the objects' numbers are drawn in {preview}"
+        ) from None
     seg_objects = segmentation.objects
 
     completer = make_completer(config.completer, **config.completer_config)

@@ -114,6 +114,15 @@ def objects_picture(result: Real2SimResult) -> plt.Figure:
     return fig
 
 
+def write_masks_preview(path: Path, segmentation) -> None:
+    """The numbered masks of the first view, alone (when no scene can be written yet)."""
+    frame = segmentation.frames[0]
+    numbers = [o.number for o in segmentation.objects]
+    picture = masks_picture(frame, [o.masks[0] for o in segmentation.objects], numbers)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
+
+
 def write_report(folder: Path, result: Real2SimResult) -> None:
     """``masks.png``, ``objects.png``, ``report.json`` and ``report.md`` in ``folder``."""
     from real2sim.pipeline import object_summary

@@ -44,7 +44,7 @@ class Roles:
     roles: dict[int, str] = field(default_factory=dict)
     names: dict[int, str] = field(default_factory=dict)
     task: dict[str, Any] = field(default_factory=dict)
-    source: str = "roles.json"
+    source: str = "roles.json (none given; pass --roles)"
 
     def check(self, count: int) -> None:
         """Every number names one of the ``count`` objects; raises Real2SimError otherwise."""
@@ -94,6 +94,26 @@ def load_roles(path: str | Path) -> Roles:
         raise Real2SimError(path, f"task.{bad[0]}", f"unknown key; expected one of {_TASK_KEYS}")
     out.task = task
     return out
+
+
+def check_task_roles(task: str, roles: Roles, count: int) -> None:
+    """Check, before any mesh is made, that the roles fit the task.
+
+    Raises:
+        Real2SimError: Unknown task, or not exactly one static support (cantilever) or one
+            target (dominoes), or no movable object left.
+    """
+    if task not in TASK_NAMES:
+        raise Real2SimError("--task", "-", f"unknown task {task!r}; known: {list(TASK_NAMES)}")
+    given = [roles.role(n) for n in range(1, count + 1)]
+    need = {"cantilever": ("static", "exactly one static support"),
+            "dominoes": ("target", "exactly one target")}.get(task)  # fmt: skip
+    if need is not None and given.count(need[0]) != 1:
+        raise Real2SimError(
+            roles.source, "roles", f"{task} needs {need[1]}, got {given.count(need[0])}"
+        )
+    if "movable" not in given:
+        raise Real2SimError(roles.source, "roles", "no movable object left to arrange")
 
 
 @dataclass

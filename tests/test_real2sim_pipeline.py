@@ -130,11 +130,13 @@ def test_bad_roles_write_nothing(input_dir, tmp_path, capsys, roles, message):
     assert not out.exists()
 
 
-def test_cantilever_without_a_support_writes_nothing(input_dir, tmp_path, capsys):
+def test_cantilever_without_a_support_writes_no_scene_but_the_numbers(input_dir, tmp_path, capsys):
     out = tmp_path / "scene"
     assert main(["real2sim", str(input_dir), "--out", str(out), "--task", "cantilever"]) == 2
-    assert "static support" in capsys.readouterr().err
-    assert not out.exists() and list(tmp_path.iterdir()) == []
+    err = capsys.readouterr().err
+    assert "static support" in err and "scene-masks.png" in err
+    assert not out.exists()
+    assert [p.name for p in tmp_path.iterdir()] == ["scene-masks.png"]  # to write roles.json
 
 
 def test_existing_output_is_kept(input_dir, tmp_path, capsys):
