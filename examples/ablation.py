@@ -195,8 +195,8 @@ def common_args(parser: argparse.ArgumentParser, seeds: int, out: Path) -> None:
     """Flags shared by the ablation and the scaling study."""
     parser.add_argument("--tasks", nargs="+", choices=list(TASKS), default=list(TASKS))
     parser.add_argument("--seeds", type=int, default=seeds, help="seeds 0..N-1")
-    parser.add_argument("--validation-candidates", type=int, default=16)
-    parser.add_argument("--validation-repeats", type=int, default=64)
+    parser.add_argument("--validation-candidates", type=int, default=32)
+    parser.add_argument("--validation-repeats", type=int, default=128)
     parser.add_argument("--eval-repeats", type=int, default=2048)
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--out", type=Path, default=out, help="JSON results file")
@@ -206,8 +206,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     common_args(parser, seeds=5, out=RESULTS / "ablation.json")
     parser.add_argument("--methods", nargs="+", choices=list(METHODS), default=list(METHODS))
-    parser.add_argument("--num-envs", type=int, default=512)
-    parser.add_argument("--generations", type=int, default=12)
+    parser.add_argument("--num-envs", type=int, default=1024)
+    parser.add_argument("--generations", type=int, default=16)
     args = parser.parse_args()
     if min(args.seeds, args.num_envs, args.generations, args.eval_repeats, args.workers) < 1:
         parser.error("--seeds, --num-envs, --generations, --eval-repeats, --workers must be >= 1")

@@ -12,8 +12,8 @@ import numpy as np
 
 from simify_gym.files import atomic_write_text
 
-DEFAULT_NUM_ENVS = 512
-DEFAULT_GENERATIONS = 12
+DEFAULT_NUM_ENVS = 1024
+DEFAULT_GENERATIONS = 16
 
 
 def add_commands(sub) -> None:
@@ -25,8 +25,8 @@ def add_commands(sub) -> None:
     opt.add_argument("--generations", type=int, default=DEFAULT_GENERATIONS)
     opt.add_argument("--optimizer", default="evo", help="evo, random or cma")
     opt.add_argument("--no-validation", action="store_true", help="skip the validation stage")
-    opt.add_argument("--validation-candidates", type=int, default=16)
-    opt.add_argument("--validation-repeats", type=int, default=64)
+    opt.add_argument("--validation-candidates", type=int, default=32)
+    opt.add_argument("--validation-repeats", type=int, default=128)
     opt.add_argument("--seed", type=int, default=0)
     opt.add_argument("--out", default=None, help="results folder (default results/ENV_ID)")
     opt.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
