@@ -10,8 +10,9 @@ episode as failed (the task minimum), like a blow-up.
 Depth is measured with points on each object's surface tested against the other object's convex
 collision parts (both ways round), so a thin object pushed through another is caught as well as a
 bottle placed inside a bottle. Each part is bounded by a discrete-orientation polytope (its support
-planes along a fixed set of directions): a slightly larger stand-in, a millimetre or two around a
-bottle, that costs a few dozen planes instead of the hundreds of facets of a smooth hull.
+planes along the 26 directions of a cube's faces, edges and corners): a slightly larger stand-in,
+a few millimetres around a bottle, that costs 26 planes instead of the hundreds of facets of a
+smooth hull. Arrays are float32: depths are compared with a centimetre-scale tolerance.
 """
 
 from __future__ import annotations
@@ -22,18 +23,18 @@ import trimesh
 from simify_gym.geometry import quat_to_matrix, transform_points
 from simify_gym.scene_format import ObjectSpec, SceneSpec
 
-SAMPLES = 128  # surface points per object: about 2.5 cm apart on a 28 cm bottle
+SAMPLES = 96  # surface points per object: about 3 cm apart on a 28 cm bottle
 _CHUNK = 128  # object pairs per array operation (bounds the memory of one call)
 
 
-def _directions(count: int = 42) -> np.ndarray:
-    """The six axes plus a Fibonacci sphere: the normals of the bounding polytope."""
-    i = np.arange(count - 6) + 0.5
-    z = 1.0 - 2.0 * i / (count - 6)
-    phi = np.pi * (1.0 + 5.0**0.5) * i
-    r = np.sqrt(1.0 - z**2)
-    sphere = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=-1)
-    return np.concatenate([np.eye(3), -np.eye(3), sphere])
+def _directions() -> np.ndarray:
+    """The 26 normals of a 26-DOP (faces, edges and corners of a cube): a polytope at most 8 %
+    of a radius larger than a cylinder, at a third of the cost of a 42-plane one (measured:
+    the check took 30 % of a Stacking batch with 42 planes and 128 points).
+    """
+    grid = np.array([(x, y, z) for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1)])
+    grid = grid[np.abs(grid).sum(axis=1) > 0].astype(np.float64)
+    return grid / np.linalg.norm(grid, axis=1, keepdims=True)
 
 
 DIRECTIONS = _directions()
@@ -111,8 +112,9 @@ class PenetrationCheck:
         # Dynamic bodies first (scene.dynamic order), then the static objects at fixed poses.
         bodies = [*scene.dynamic, *scene.by_role("static")]
         self.num_dynamic = len(scene.dynamic)
-        self.points = _pad_points([_samples(o, samples) for o in bodies])  # (B + S, P, 3)
-        self.planes = _pad_planes([_planes(o) for o in bodies])  # (B + S, K, F, 4)
+        self.points = _pad_points([_samples(o, samples) for o in bodies]).astype(np.float32)
+        self.planes = _pad_planes([_planes(o) for o in bodies]).astype(np.float32)
+        self.part_counts = [len(o.convex_parts) for o in bodies]
         self.radius = np.linalg.norm(self.points, axis=-1).max(axis=-1)
         self.static_poses = np.array(
             [o.initial_pose.as_array() for o in bodies[self.num_dynamic :]]
@@ -133,7 +135,9 @@ class PenetrationCheck:
             ``(K,)`` penetration depth in metres (0 where the placement is free).
         """
         k = len(body)
-        placed = transform_points(goals, self.points[body])  # (K, P, 3) world
+        goals = np.asarray(goals, dtype=np.float32)
+        poses = np.asarray(poses, dtype=np.float32)
+        placed = transform_points(goals, self.points[body]).astype(np.float32)  # (K, P, 3)
         depth = np.maximum(self.table_top - placed[..., 2].min(axis=-1), 0.0)
         statics = len(self.static_poses)
         poses = np.concatenate([poses, np.broadcast_to(self.static_poses, (k, statics, 7))], 1)
@@ -142,18 +146,25 @@ class PenetrationCheck:
         # Only pairs whose bounding spheres overlap can touch.
         gap = np.linalg.norm(poses[..., :3] - goals[:, None, :3], axis=-1)
         near = others & (gap < self.radius[body][:, None] + self.radius[None])
-        pairs = np.nonzero(near)
-        for start in range(0, len(pairs[0]), _CHUNK):
-            copy, other = (a[start : start + _CHUNK] for a in pairs)
-            mine = _to_local(poses[copy, other], placed[copy])
-            theirs = _to_local(
-                goals[copy], transform_points(poses[copy, other], self.points[other])
-            )
-            pair = np.maximum(
-                depth_inside(mine, self.planes[other]),
-                depth_inside(theirs, self.planes[body[copy]]),
-            )
-            np.maximum.at(depth, copy, pair)
+        copy, other = np.nonzero(near)
+        if copy.size == 0:
+            return depth
+        mine = _to_local(poses[copy, other], placed[copy])
+        theirs = _to_local(goals[copy], transform_points(poses[copy, other], self.points[other]))
+        pair = np.zeros(copy.size, dtype=np.float32)
+        # Group the pairs by the body whose parts are tested, so that each uses its own number
+        # of parts (a box has 1, a tape roll 8; padding every body to 8 cost 8 times the work).
+        for points, owner in ((mine, other), (theirs, body[copy])):
+            for b in np.unique(owner):
+                rows = np.flatnonzero(owner == b)
+                planes = self.planes[b, : self.part_counts[b]]
+                for start in range(0, rows.size, _CHUNK):
+                    chunk = rows[start : start + _CHUNK]
+                    found = depth_inside(
+                        points[chunk], np.broadcast_to(planes, (chunk.size, *planes.shape))
+                    )
+                    pair[chunk] = np.maximum(pair[chunk], found)
+        np.maximum.at(depth, copy, pair)
         return depth
 
     def rejects(
