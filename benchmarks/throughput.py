@@ -71,7 +71,7 @@ def _roll(angle: float) -> list[float]:
 # A good arrangement per task: (order, poses) with poses [x, y, z, qw, qx, qy, qz] of the movable
 # objects in scene.json order (scene frame, table top at z=0, origins at bounding-box centres).
 PLAUSIBLE = {
-    # camera_box (0.14x0.10x0.09), glass_bottle (r0.035 h0.22), tape_roll (r0.05 w0.05).
+    # camera_box (0.12x0.07x0.09), glass_bottle (r0.035 h0.22), tape_roll (r0.05 w0.05).
     # Tape flat on the table, the box flat on the tape, the bottle upright on the box.
     "stacking": (
         [2, 0, 1],
@@ -81,7 +81,7 @@ PLAUSIBLE = {
             [0.0, 0.0, 0.026, *UPRIGHT],
         ],
     ),
-    # smoothie_bottle (r0.04 h0.20), baking_paper_box (0.33x0.045x0.045) on a 0.30 x 0.30 x 0.20
+    # smoothie_bottle (r0.036 h0.20), baking_paper_box (0.33x0.045x0.045) on a 0.30 x 0.30 x 0.20
     # support whose +y edge is at y=0.15: the paper box turned along y across the edge, the
     # bottle upright on its inner end as a counterweight.
     "cantilever": (
