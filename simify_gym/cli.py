@@ -1,9 +1,10 @@
-"""The ``simify`` console script.
+"""simify: one RGB-D view to a physics scene, the best arrangement found by search, executed.
 
 Sub-commands: ``optimize ENV_ID`` (search an arrangement, write a plan and pictures),
 ``evaluate PLAN`` (score a plan over noisy rollouts), ``envs`` (list the env ids),
-``check-scene DIR`` (validate a scene directory and build it once) and ``random ENV_ID``
-(score random arrangements: the paper's MeshGen-Rand baseline).
+``check-scene DIR`` (validate a scene directory and build it once), ``random ENV_ID``
+(score random arrangements: the paper's MeshGen-Rand baseline); from the other packages,
+``real2sim INPUT --out DIR`` (real2sim) and ``execute PLAN`` (robot).
 """
 
 from __future__ import annotations
