@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from robot.trajectory import PANDA_DOF, TimedTrajectory
+from robot.trajectory import GRIPPER_OPEN, PANDA_DOF, TimedTrajectory
 
 #: Franka's published joint acceleration limits (rad/s^2), panda_joint1..7.
 PANDA_ACC_LIMITS = (15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0)
@@ -44,23 +44,28 @@ def panda_asset(name: str) -> Path:
 
 @dataclass(frozen=True)
 class JointLimits:
-    """Limits of the 7 arm joints, in joint order.
+    """Limits of the 7 arm joints, in joint order, and of the gripper.
 
     Attributes:
         lower: ``(7,)`` lower position limits (rad).
         upper: ``(7,)`` upper position limits (rad).
         velocity: ``(7,)`` velocity limits (rad/s).
         acceleration: ``(7,)`` acceleration limits (rad/s^2).
+        names: Joint names, ``panda_joint1..7`` (named in error messages).
+        gripper_max: Widest gripper opening (m).
     """
 
     lower: np.ndarray
     upper: np.ndarray
     velocity: np.ndarray
     acceleration: np.ndarray
+    names: tuple[str, ...] = PANDA_JOINTS
+    gripper_max: float = GRIPPER_OPEN
 
     @classmethod
     def panda(cls, urdf: str | Path | None = None) -> JointLimits:
-        """The Panda's limits: positions and velocities from the URDF, accelerations Franka's.
+        """The Panda's limits: positions, velocities and the fingers' travel from the URDF,
+        accelerations Franka's.
 
         Args:
             urdf: URDF to read; default mani-skill's ``panda_v2.urdf``.
@@ -76,8 +81,19 @@ class JointLimits:
             if lim is None:
                 raise ValueError(f"{urdf}: joint {name} has no <limit>")
             rows.append([float(lim.get(k)) for k in ("lower", "upper", "velocity")])
+        fingers = sum(
+            float(lim.get("upper"))
+            for name, lim in joints.items()
+            if lim is not None and name.startswith("panda_finger_joint")
+        )
         arr = np.asarray(rows)
-        return cls(arr[:, 0], arr[:, 1], arr[:, 2], np.asarray(PANDA_ACC_LIMITS, dtype=float))
+        return cls(
+            arr[:, 0],
+            arr[:, 1],
+            arr[:, 2],
+            np.asarray(PANDA_ACC_LIMITS, dtype=float),
+            gripper_max=fingers or GRIPPER_OPEN,
+        )
 
     def scaled(self, speed: float) -> JointLimits:
         """Velocity and acceleration limits both multiplied by ``speed`` (positions unchanged).

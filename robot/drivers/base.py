@@ -12,16 +12,14 @@ from __future__ import annotations
 
 import abc
 import functools
-import xml.etree.ElementTree as ET
 from collections.abc import Iterable
-from dataclasses import dataclass, field
-from importlib import resources
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
 
-from robot.trajectory import GRIPPER_OPEN, PANDA_DOF, SEGMENTS, Segment, TimedTrajectory
+from robot.timing import JointLimits
+from robot.trajectory import PANDA_DOF, SEGMENTS, Segment, TimedTrajectory
 
 #: The plan stage each motion segment belongs to (a failure is reported as this stage).
 SEGMENT_STAGE = {
@@ -36,8 +34,6 @@ SEGMENT_STAGE = {
 }
 #: Outcomes of a segment.
 STATUSES = ("reached", "stopped", "error")
-PANDA_URDF = "assets/robots/panda/panda_v2.urdf"  # inside the mani_skill package
-ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, PANDA_DOF + 1))
 
 
 class DriverError(RuntimeError):
@@ -160,50 +156,12 @@ class Driver(abc.ABC):
         self.close()
 
 
-@dataclass(frozen=True)
-class JointLimits:
-    """Position and velocity limits of the Panda's seven arm joints.
-
-    Attributes:
-        names: Joint names, ``panda_joint1..7``.
-        lower: ``(7,)`` lower position limits (rad).
-        upper: ``(7,)`` upper position limits (rad).
-        velocity: ``(7,)`` velocity limits (rad/s).
-        gripper_max: Widest gripper opening (m).
-    """
-
-    names: tuple[str, ...]
-    lower: np.ndarray = field(repr=False)
-    upper: np.ndarray = field(repr=False)
-    velocity: np.ndarray = field(repr=False)
-    gripper_max: float = GRIPPER_OPEN
-
-
-def panda_urdf() -> Path:
-    """Path of the Panda URDF that ships inside mani-skill."""
-    return Path(str(resources.files("mani_skill").joinpath(PANDA_URDF)))
-
-
 @functools.cache
 def panda_limits() -> JointLimits:
-    """The Panda's arm joint limits, read from mani-skill's ``panda_v2.urdf``."""
-    root = ET.parse(panda_urdf()).getroot()
-    found: dict[str, tuple[float, float, float]] = {}
-    fingers = 0.0
-    for joint in root.iter("joint"):
-        limit = joint.find("limit")
-        if limit is None:
-            continue
-        name = joint.get("name", "")
-        if name in ARM_JOINTS:
-            found[name] = tuple(float(limit.get(k)) for k in ("lower", "upper", "velocity"))
-        elif name.startswith("panda_finger_joint"):
-            fingers += float(limit.get("upper"))
-    missing = [n for n in ARM_JOINTS if n not in found]
-    if missing:
-        raise DriverError(f"{panda_urdf().name}: no limits for joints {missing}")
-    table = np.array([found[n] for n in ARM_JOINTS])
-    return JointLimits(ARM_JOINTS, table[:, 0], table[:, 1], table[:, 2], fingers or GRIPPER_OPEN)
+    """The Panda's limits, read once from mani-skill's ``panda_v2.urdf`` (see
+    :meth:`robot.timing.JointLimits.panda`, which the planner uses too).
+    """
+    return JointLimits.panda()
 
 
 def stage_of(segment_name: str) -> str:

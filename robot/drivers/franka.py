@@ -32,11 +32,12 @@ from robot.drivers.base import (
     resample,
     stage_of,
 )
+from robot.timing import PANDA_ACC_LIMITS
 from robot.trajectory import GRIPPER_OPEN, PANDA_DOF, Segment
 
 EXTRA_HINT = "pip install 'simify[franka]' (or pip install pylibfranka)"
 #: Joint acceleration limits of the Panda (rad/s^2), from Franka's datasheet.
-ACCELERATION_LIMITS = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
+ACCELERATION_LIMITS = np.asarray(PANDA_ACC_LIMITS, dtype=float)
 #: Default TCP workspace box (m) in the scene's world frame (table top at z = 0).
 DEFAULT_WORKSPACE = ((-0.9, -0.7, -0.02), (0.7, 0.7, 0.9))
 
