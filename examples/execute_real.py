@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +29,7 @@ from real2sim.inputs import load_input
 from real2sim.registration import register
 from real2sim.segmentation import make_segmenter
 from robot.drivers import make_driver
-from robot.executor import ExecuteConfig, Executor
+from robot.executor import ExecuteConfig, Executor, base_pose
 from simify_gym.plan import check_plan_scene, load_plan
 from simify_gym.scene_format import load_scene
 
@@ -111,21 +110,17 @@ def main() -> None:
     else:
         raise SystemExit("give --frame DIR or --realsense: the arm needs the objects' poses")
     estimate = pose_estimator(scene, frames)
-    x, y, yaw = args.base_pose
-    base = np.array([x, y, scene.table.top_z, math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)])
+    base = base_pose(*args.base_pose, z=scene.table.top_z)
     if args.dry_run:
         driver = make_driver("dry-run", path=args.out / "trajectories.json", pose_source=estimate)
     else:
+        from robot.drivers.franka import planner_checks
         from robot.motion import Planner
 
-        planner = Planner(base)
         driver = make_driver(
             "franka",
             host=args.host,
-            fk=planner.fk,
-            collision_check=lambda qs, seg: np.array(
-                [not seg.guarded and bool(planner.collisions(q)) for q in qs]
-            ),
+            **planner_checks(Planner(base)),
             pose_estimator=estimate,
         )
     report = Executor(scene, driver, base, ExecuteConfig(speed=args.speed)).run(plan)

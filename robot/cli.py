@@ -48,13 +48,9 @@ def _scene_dir(plan: dict, scene: str | None) -> Path:
 
 def cmd_execute(args) -> int:
     """Execute; bad input exits with status 2 and a line naming what is wrong."""
-    import math
-
-    import numpy as np
-
     from robot.drivers import make_driver
     from robot.drivers.base import DriverError
-    from robot.executor import ExecuteConfig, Executor
+    from robot.executor import ExecuteConfig, Executor, base_pose
     from simify_gym.errors import FileFieldError
     from simify_gym.files import atomic_write_text
     from simify_gym.plan import check_plan_scene, load_plan
@@ -72,22 +68,14 @@ def cmd_execute(args) -> int:
             kwargs["path"] = out / "trajectories.json"
         base = None
         if args.base_pose is not None:
-            x, y, yaw = args.base_pose
-            base = np.array([x, y, scene.table.top_z, math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)])
+            base = base_pose(*args.base_pose, z=scene.table.top_z)
         if args.driver == "franka":
             if base is None or args.host is None:
                 raise ValueError("the franka driver needs --host and --base-pose (the arm's place)")
+            from robot.drivers.franka import planner_checks
             from robot.motion import Planner
 
-            planner = Planner(base)
-            kwargs.update(
-                host=args.host,
-                fk=planner.fk,
-                # The planned contact of a guarded descent is allowed; anything else is not.
-                collision_check=lambda qs, seg: np.array(
-                    [not seg.guarded and bool(planner.collisions(q)) for q in qs]
-                ),
-            )
+            kwargs.update(host=args.host, **planner_checks(Planner(base)))
         driver = make_driver(args.driver, **kwargs)
         config = ExecuteConfig(speed=args.speed, seed=args.seed)
         report = Executor(scene, driver, base, config).run(plan)

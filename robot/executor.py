@@ -140,6 +140,11 @@ def goal_poses(plan: dict[str, Any]) -> dict[str, np.ndarray]:
     }
 
 
+def base_pose(x: float, y: float, yaw: float, z: float = 0.0) -> np.ndarray:
+    """A robot base pose ``[x, y, z, qw, qx, qy, qz]`` standing upright, turned by ``yaw``."""
+    return np.array([x, y, z, math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+
+
 def choose_base_pose(scene: SceneSpec, goals: dict[str, np.ndarray]) -> np.ndarray:
     """Where to stand the arm: close to every pick and place, clear of every object.
 
@@ -171,9 +176,7 @@ def choose_base_pose(scene: SceneSpec, goals: dict[str, np.ndarray]) -> np.ndarr
     if best is None:
         raise ValueError("no room beside the objects for the robot base; pass a base pose")
     yaw = math.atan2(*(centre - best)[::-1])
-    return np.array(
-        [best[0], best[1], scene.table.top_z, math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
-    )
+    return base_pose(best[0], best[1], yaw, scene.table.top_z)
 
 
 def _obstacles(scene: SceneSpec, poses: dict[str, np.ndarray], skip: str) -> tuple[Obstacles, list]:

@@ -47,6 +47,24 @@ ForwardKinematics = Callable[[np.ndarray], np.ndarray]
 CollisionCheck = Callable[[np.ndarray, Segment], Any]
 
 
+def planner_checks(planner: Any) -> dict[str, Any]:
+    """The ``fk`` and ``collision_check`` callbacks of :class:`FrankaDriver` from a planner.
+
+    Args:
+        planner: A :class:`robot.planning.Planner` (anything with ``fk(q)`` and
+            ``collisions(q)``) whose world holds the scene's obstacles.
+
+    Returns:
+        ``{"fk": ..., "collision_check": ...}``; the planned contact of a guarded segment
+        is allowed, any other collision is not.
+    """
+
+    def collision_check(qs: np.ndarray, segment: Segment) -> np.ndarray:
+        return np.array([not segment.guarded and bool(planner.collisions(q)) for q in qs])
+
+    return {"fk": planner.fk, "collision_check": collision_check}
+
+
 def import_pylibfranka() -> Any:
     """Import ``pylibfranka`` or raise :class:`DriverUnavailable` naming the extra."""
     try:
