@@ -31,6 +31,7 @@ import numpy as np
 
 import optim
 import simify_gym  # noqa: F401  (registers the Simify-* ids)
+from simify_gym.files import atomic_write_text
 
 TASKS = {
     "stacking": "Simify-Stacking",
@@ -177,18 +178,8 @@ def markdown_table(summary: dict, tasks: list[str]) -> str:
 
 
 def write_json(path: Path, data: Any) -> None:
-    """Write JSON atomically (a temp file in the same folder, then ``os.replace``)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=2)
-            f.write("\n")
-        os.chmod(tmp, 0o644)  # mkstemp makes it private
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Write JSON atomically (see :func:`simify_gym.files.atomic_write_text`)."""
+    atomic_write_text(path, json.dumps(data, indent=2) + "\n")
 
 
 def common_args(parser: argparse.ArgumentParser, seeds: int, out: Path) -> None:
