@@ -97,23 +97,24 @@ def load_roles(path: str | Path) -> Roles:
 
 
 def check_task_roles(task: str, roles: Roles, count: int) -> None:
-    """Check, before any mesh is made, that the roles fit the task.
+    """Check, before any mesh is made, that the roles of ``count`` objects fit the task.
 
     Raises:
         Real2SimError: Unknown task, or not exactly one static support (cantilever) or one
             target (dominoes), or no movable object left.
     """
+    _check_roles(task, [roles.role(n) for n in range(1, count + 1)], roles.source)
+
+
+def _check_roles(task: str, given: list[str], source: str) -> None:
     if task not in TASK_NAMES:
         raise Real2SimError("--task", "-", f"unknown task {task!r}; known: {list(TASK_NAMES)}")
-    given = [roles.role(n) for n in range(1, count + 1)]
     need = {"cantilever": ("static", "exactly one static support"),
             "dominoes": ("target", "exactly one target")}.get(task)  # fmt: skip
     if need is not None and given.count(need[0]) != 1:
-        raise Real2SimError(
-            roles.source, "roles", f"{task} needs {need[1]}, got {given.count(need[0])}"
-        )
+        raise Real2SimError(source, "roles", f"{task} needs {need[1]}, got {given.count(need[0])}")
     if "movable" not in given:
-        raise Real2SimError(roles.source, "roles", "no movable object left to arrange")
+        raise Real2SimError(source, "roles", "no movable object left to arrange")
 
 
 @dataclass
@@ -139,12 +140,8 @@ def default_task(task: str, objects: list[TaskObject], roles: Roles | None = Non
     Raises:
         Real2SimError: Unknown task, or roles the task cannot work with.
     """
-    source = roles.source if roles is not None else "roles.json"
-    if task not in TASK_NAMES:
-        raise Real2SimError("--task", "-", f"unknown task {task!r}; known: {list(TASK_NAMES)}")
+    _check_roles(task, [o.role for o in objects], roles.source if roles else Roles().source)
     movable = [o for o in objects if o.role == "movable"]
-    if not movable:
-        raise Real2SimError(source, "roles", "no movable object left to arrange")
     extents = [float(o.mesh.extents.max()) for o in movable]
     centre = np.mean([o.mesh.bounds.mean(axis=0) for o in movable], axis=0)
     if task == "stacking":
@@ -161,12 +158,7 @@ def default_task(task: str, objects: list[TaskObject], roles: Roles | None = Non
             "score_range": [0.0, round(tallest, 4)],
         }
     elif task == "cantilever":
-        statics = [o for o in objects if o.role == "static"]
-        if len(statics) != 1:
-            raise Real2SimError(
-                source, "roles", f"cantilever needs exactly one static support, got {len(statics)}"
-            )
-        support = statics[0]
+        (support,) = [o for o in objects if o.role == "static"]
         low, high = support.mesh.bounds
         reach = max(extents)
         block = {
@@ -181,12 +173,7 @@ def default_task(task: str, objects: list[TaskObject], roles: Roles | None = Non
             "score_range": [0.0, round(reach, 4)],
         }
     else:
-        targets = [o for o in objects if o.role == "target"]
-        if len(targets) != 1:
-            raise Real2SimError(
-                source, "roles", f"dominoes needs exactly one target, got {len(targets)}"
-            )
-        target = targets[0]
+        (target,) = [o for o in objects if o.role == "target"]
         low, high = (
             np.min([o.mesh.bounds[0] for o in objects], 0),
             np.max([o.mesh.bounds[1] for o in objects], 0),
