@@ -12,6 +12,7 @@ holding position, as soon as it passes the threshold.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import time
 from pathlib import Path
@@ -309,8 +310,16 @@ class SimDriver(Driver):
                 )
                 return self._result(segment, "error", 0.0, reason, 0.0, 0.0)
             commands = resample(traj, self.dt)
+            target = commands[-1]
             baseline = self.contact_force()
-            for k, q in enumerate(commands):
+            # The trajectory's samples, then its last sample held until the arm gets there.
+            settle = itertools.repeat(target, int(round(self.settle_time / self.dt)))
+            for k, q in enumerate(itertools.chain(commands, settle)):
+                if (
+                    k >= len(commands)
+                    and np.abs(self.qpos() - target).max() <= self.reach_tolerance
+                ):
+                    break
                 self._step(q)
                 elapsed += self.dt
                 force = float(np.linalg.norm(self.contact_force() - baseline))
@@ -320,18 +329,6 @@ class SimDriver(Driver):
                     progress = min(1.0, (k + 1) * self.dt / max(traj.duration, 1e-9))
                     reason = f"contact: {force:.1f} N > {segment.force_threshold:.1f} N"
                     return self._result(segment, "stopped", max_force, reason, elapsed, progress)
-            target = commands[-1]
-            for _ in range(int(round(self.settle_time / self.dt))):
-                if np.abs(self.qpos() - target).max() <= self.reach_tolerance:
-                    break
-                self._step(target)
-                elapsed += self.dt
-                force = float(np.linalg.norm(self.contact_force() - baseline))
-                max_force = max(max_force, force)
-                if segment.guarded and force > segment.force_threshold:
-                    self.hold()
-                    reason = f"contact: {force:.1f} N > {segment.force_threshold:.1f} N"
-                    return self._result(segment, "stopped", max_force, reason, elapsed, 1.0)
             error = np.abs(self.qpos() - target)
             if error.max() > self.reach_tolerance:
                 self.hold()
