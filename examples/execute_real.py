@@ -22,7 +22,6 @@ import json
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from real2sim.frames import Intrinsics, RGBDFrame
 from real2sim.inputs import load_input
@@ -30,6 +29,7 @@ from real2sim.registration import register
 from real2sim.segmentation import make_segmenter
 from robot.drivers import make_driver
 from robot.executor import ExecuteConfig, Executor, base_pose
+from simify_gym.geometry import matrix_to_pose
 from simify_gym.plan import check_plan_scene, load_plan
 from simify_gym.scene_format import load_scene
 
@@ -74,9 +74,7 @@ def pose_estimator(scene, frames: list[RGBDFrame]):
             expected = obj.initial_pose.as_array()[:3]
             number = min(centres, key=lambda n: np.linalg.norm(centres[n] - expected))
             fit = register(obj.visual, observed[number])
-            m = fit.transform
-            q = Rotation.from_matrix(m[:3, :3]).as_quat(scalar_first=True)
-            cache[name] = np.concatenate([m[:3, 3], q])
+            cache[name] = matrix_to_pose(fit.transform)
             print(f"{name}: observed object {number}, ICP fitness {fit.fitness:.2f}")
         return cache[name]
 

@@ -22,11 +22,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import open3d as o3d
 import trimesh
-from scipy.spatial.transform import Rotation
 
 from robot import gripper
 from robot.trajectory import GRIPPER_OPEN
-from simify_gym.geometry import quat_to_matrix
+from simify_gym.geometry import matrix_to_pose, pose_to_matrix
 
 #: Weights of the quality terms; they sum to 1, so quality lies in [0, 1].
 WEIGHTS = {"antipodal": 0.35, "centring": 0.25, "depth": 0.2, "approach": 0.2}
@@ -59,15 +58,15 @@ class Grasp:
     @property
     def pose7(self) -> np.ndarray:
         """The pose as ``[x, y, z, qw, qx, qy, qz]`` in the object frame."""
-        return matrix_to_pose7(self.pose)
+        return matrix_to_pose(self.pose)
 
     def world_matrix(self, object_pose: np.ndarray) -> np.ndarray:
         """The TCP pose in the world, ``(4, 4)``, with the object at ``object_pose`` (7,)."""
-        return pose7_to_matrix(object_pose) @ self.pose
+        return pose_to_matrix(object_pose) @ self.pose
 
     def world_pose(self, object_pose: np.ndarray) -> np.ndarray:
         """The TCP pose in the world as ``(7,)``, with the object at ``object_pose`` (7,)."""
-        return matrix_to_pose7(self.world_matrix(object_pose))
+        return matrix_to_pose(self.world_matrix(object_pose))
 
     def flipped(self) -> Grasp:
         """The same grasp with the hand turned half a turn about its approach axis.
@@ -82,26 +81,9 @@ class Grasp:
         )  # fmt: skip
 
 
-def pose7_to_matrix(pose: np.ndarray) -> np.ndarray:
-    """``[x, y, z, qw, qx, qy, qz]`` to a ``(4, 4)`` homogeneous matrix."""
-    pose = np.asarray(pose, dtype=np.float64)
-    out = np.eye(4)
-    out[:3, :3] = quat_to_matrix(pose[3:])
-    out[:3, 3] = pose[:3]
-    return out
-
-
-def matrix_to_pose7(matrix: np.ndarray) -> np.ndarray:
-    """A ``(4, 4)`` homogeneous matrix to ``[x, y, z, qw, qx, qy, qz]`` (``qw >= 0``)."""
-    quat = Rotation.from_matrix(np.asarray(matrix)[:3, :3]).as_quat(scalar_first=True)
-    if quat[0] < 0:
-        quat = -quat
-    return np.concatenate([np.asarray(matrix)[:3, 3], quat])
-
-
 def world_parts(parts: Sequence[trimesh.Trimesh], pose: np.ndarray) -> list[trimesh.Trimesh]:
     """Copies of an object's convex parts moved to ``pose`` (7,): obstacles for the filters."""
-    matrix = pose7_to_matrix(pose)
+    matrix = pose_to_matrix(pose)
     return [part.copy().apply_transform(matrix) for part in parts]
 
 
@@ -258,7 +240,7 @@ def filter_grasps(
     if not grasps:
         return []
     boxes = gripper.hand_boxes(opening, approach=approach, margin=margin)
-    world = pose7_to_matrix(object_pose)
+    world = pose_to_matrix(object_pose)
     tcp = world[None] @ np.stack([g.pose for g in grasps])
     ok = np.ones(len(grasps), dtype=bool)
     if table_z is not None:

@@ -15,10 +15,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from transforms3d.quaternions import mat2quat, qmult, quat2mat
+from transforms3d.quaternions import qmult, quat2mat
 
 from robot.timing import JointLimits, panda_asset
 from robot.trajectory import GRIPPER_OPEN, PANDA_DOF
+from simify_gym.geometry import matrix_to_pose, pose_to_matrix
 
 #: ManiSkill's tabletop scenes: base 0.615 m behind the table centre, facing +x, at table height.
 DEFAULT_BASE_POSE = (-0.615, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
@@ -140,20 +141,6 @@ def mesh_points(mesh, pose=None, spacing: float = 0.01) -> np.ndarray:
         return np.asarray(pts, dtype=float)
     pose = np.asarray(pose, dtype=float)
     return pts @ quat2mat(pose[3:]).T + pose[:3]
-
-
-def pose_to_matrix(pose) -> np.ndarray:
-    """``[x, y, z, qw, qx, qy, qz]`` to a 4x4 transform."""
-    pose = np.asarray(pose, dtype=float)
-    m = np.eye(4)
-    m[:3, :3], m[:3, 3] = quat2mat(pose[3:]), pose[:3]
-    return m
-
-
-def matrix_to_pose(m: np.ndarray) -> np.ndarray:
-    """A 4x4 transform to ``[x, y, z, qw, qx, qy, qz]`` (qw >= 0)."""
-    q = mat2quat(m[:3, :3])
-    return np.concatenate([m[:3, 3], q if q[0] >= 0 else -q])
 
 
 def _interp_pose(a: np.ndarray, b: np.ndarray, t: float) -> np.ndarray:

@@ -73,6 +73,22 @@ def transform_points(poses: np.ndarray, points: np.ndarray) -> np.ndarray:
     return np.asarray(points) @ np.swapaxes(rot, -1, -2) + poses[..., None, :3]
 
 
+def pose_to_matrix(pose: np.ndarray) -> np.ndarray:
+    """A pose ``[x, y, z, qw, qx, qy, qz]`` to a ``(4, 4)`` homogeneous transform."""
+    pose = np.asarray(pose, dtype=np.float64)
+    out = np.eye(4)
+    out[:3, :3] = quat_to_matrix(pose[3:])
+    out[:3, 3] = pose[:3]
+    return out
+
+
+def matrix_to_pose(matrix: np.ndarray) -> np.ndarray:
+    """A ``(4, 4)`` homogeneous transform to a pose ``[x, y, z, qw, qx, qy, qz]`` (``qw >= 0``)."""
+    matrix = np.asarray(matrix, dtype=np.float64)
+    quat = Rotation.from_matrix(matrix[:3, :3]).as_quat(scalar_first=True)
+    return np.concatenate([matrix[:3, 3], _canonical(quat)])
+
+
 def quat_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Angle (rad) between the rotations of two wxyz quaternion arrays."""
     dot = np.abs(np.sum(np.asarray(a) * np.asarray(b), axis=-1))

@@ -13,13 +13,11 @@ from robot.grasps import (
     Grasp,
     filter_grasps,
     filter_pick_place,
-    matrix_to_pose7,
-    pose7_to_matrix,
     rank_grasps,
     sample_grasps,
     world_parts,
 )
-from simify_gym.geometry import quat_to_matrix
+from simify_gym.geometry import matrix_to_pose, pose_to_matrix, quat_to_matrix
 
 FRICTION = 0.5
 CONE = np.arctan(FRICTION)
@@ -255,11 +253,11 @@ def test_flipped_grasp_is_the_same_hold(box_grasps):
 
 def test_pose_conversions_round_trip(box_grasps):
     g: Grasp = box_grasps[3]
-    assert np.allclose(pose7_to_matrix(g.pose7), g.pose, atol=1e-9)
+    assert np.allclose(pose_to_matrix(g.pose7), g.pose, atol=1e-9)
     world = g.world_pose(LYING)
     assert world[3] >= 0 and np.linalg.norm(world[3:]) == pytest.approx(1.0)
-    assert np.allclose(pose7_to_matrix(world), pose7_to_matrix(LYING) @ g.pose, atol=1e-9)
-    assert np.allclose(matrix_to_pose7(np.eye(4)), [0, 0, 0, 1, 0, 0, 0])
+    assert np.allclose(pose_to_matrix(world), pose_to_matrix(LYING) @ g.pose, atol=1e-9)
+    assert np.allclose(matrix_to_pose(np.eye(4)), [0, 0, 0, 1, 0, 0, 0])
 
 
 def _halfspaces(vertices):
