@@ -30,6 +30,7 @@ from robot.motion import (
     table_box,
 )
 from robot.trajectory import STAGES, ObjectMotion, Segment, TimedTrajectory
+from simify_gym.geometry import transform_points
 from simify_gym.scene_format import SceneSpec
 from simify_gym.tasks import SettledScene, make_task
 
@@ -196,8 +197,6 @@ def _held_box(obj, pose: np.ndarray) -> BoxObstacle:
     """The object's bounding box at ``pose`` (the planner attaches it to the hand)."""
     low, high = obj.visual.bounds
     centre = (low + high) / 2
-    from simify_gym.geometry import transform_points
-
     world = transform_points(pose, centre[None])[0]
     return BoxObstacle(obj.name, tuple(float(v) for v in high - low), (*world, *pose[3:]))
 
