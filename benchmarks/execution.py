@@ -1,19 +1,23 @@
 """Executing optimised plans with the simulated Panda: stage reached, score, planning time.
 
-Run: ``python benchmarks/execution.py [--seeds 10] [--num-envs 512 --generations 12]``.
+Run: ``python benchmarks/execution.py [--seeds 10] [--num-envs 512 --generations 12]
+[--plans DIR]`` (with ``--plans``, a plan found in ``DIR/<task>/plan.json`` is reused and a new
+one is written there, so the executor can be re-measured on the same plans).
 
 For each built-in task, ``simify optimize`` makes one plan (seed 0); the plan is then executed
 ``--seeds`` times by the ``sim`` driver (the seed drives the grasp sampling; mplib's planners
 are not seeded). Reported: the paper-style failure-stage table (the stage each object reached),
 the executed task score against the plan's expected score, and planning time per object.
 Targets: every object placed in at least 8 of 10 seeds; executed score within 15 points of the
-expected one; planning under 2 s per object on one core.
+expected one; planning under 2 s per object on one core. The plans are made first (on every
+core); the executions then run pinned to one core (``--cores``), one thread each.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import tempfile
 import time
 from collections import Counter
@@ -38,9 +42,21 @@ STAGE_ORDER = ("planning", "grasp", "transfer", "placement", "done")
 
 
 def make_plan(task: str, folder: Path, num_envs: int, generations: int) -> dict:
-    args = ["optimize", TASKS[task], "--num-envs", str(num_envs), "--generations", str(generations)]
-    assert simify([*args, "--out", str(folder), "--quiet"]) == 0
+    """``simify optimize``'s plan for a task, written to (or, if there, read from) ``folder``."""
+    if not (folder / "plan.json").exists():
+        args = ["optimize", TASKS[task], "--num-envs", str(num_envs)]
+        args += ["--generations", str(generations), "--out", str(folder), "--quiet"]
+        assert simify(args) == 0
     return load_plan(folder / "plan.json")
+
+
+def pin_to_cores(count: int) -> None:
+    """Run this process (and its threads) on ``count`` of the cores it may use."""
+    import torch
+
+    allowed = sorted(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, allowed[: max(1, count)])
+    torch.set_num_threads(max(1, count))
 
 
 def main() -> None:
@@ -50,13 +66,23 @@ def main() -> None:
     parser.add_argument("--num-envs", type=int, default=512)
     parser.add_argument("--generations", type=int, default=12)
     parser.add_argument("--out", type=Path, default=RESULTS / "execution.json")
+    parser.add_argument("--plans", type=Path, default=None, help="reuse / keep plans here")
+    parser.add_argument("--cores", type=int, default=1, help="cores the executions run on")
     args = parser.parse_args()
+
+    plans = {}
+    for task in args.tasks:
+        if args.plans is not None:
+            plans[task] = make_plan(task, args.plans / task, args.num_envs, args.generations)
+        else:
+            with tempfile.TemporaryDirectory() as tmp:
+                plans[task] = make_plan(task, Path(tmp), args.num_envs, args.generations)
+    pin_to_cores(args.cores)
 
     runs, summary = [], {}
     for task in args.tasks:
         scene = load_scene(builtin_scene_dir(task))
-        with tempfile.TemporaryDirectory() as tmp:
-            plan = make_plan(task, Path(tmp), args.num_envs, args.generations)
+        plan = plans[task]
         stages: dict[str, Counter] = {name: Counter() for name in plan["order"]}
         scores, planning = [], []
         for seed in range(args.seeds):
@@ -86,6 +112,7 @@ def main() -> None:
             "placed_per_object": {n: c["done"] for n, c in stages.items()},
             "stages": {n: dict(c) for n, c in stages.items()},
             "planning_s_median": float(np.median(planning)),
+            "planning_s_mean": float(np.mean(planning)),
             "planning_s_max": float(np.max(planning)),
         }
 
@@ -95,13 +122,13 @@ def main() -> None:
         for name, counts in s["stages"].items():
             cells = [str(counts.get(k, 0)) for k in (*STAGE_ORDER, "not tried")]
             print(f"| {task} | {name} | " + " | ".join(cells) + " |")
-    print("\n| task | expected score | executed score | planning per object (median / max) |")
+    print("\n| task | expected score | executed score | planning s/object, median / mean / max |")
     print("|---|---:|---:|---:|")
     for task, s in summary.items():
         print(
             f"| {task} | {s['expected_score']:.1f} | {s['executed_score_mean']:.1f}"
             f" ± {s['executed_score_std']:.1f} | {s['planning_s_median']:.2f} /"
-            f" {s['planning_s_max']:.2f} s |"
+            f" {s['planning_s_mean']:.2f} / {s['planning_s_max']:.2f} s |"
         )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"summary": summary, "runs": runs}, indent=2) + "\n")

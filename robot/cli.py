@@ -30,6 +30,11 @@ def add_commands(sub) -> None:
     cmd.add_argument("--host", default=None, help="the arm's address (franka driver)")
     cmd.add_argument("--out", default=None, help="folder for execution.json (and trajectories)")
     cmd.add_argument("--seed", type=int, default=0, help="grasp sampling seed")
+    cmd.add_argument(
+        "--no-pictures",
+        action="store_true",
+        help="skip the pictures of a simulated execution (PNG frames, a grid, a GIF)",
+    )
     cmd.set_defaults(func=cmd_execute)
 
 
@@ -72,10 +77,9 @@ def cmd_execute(args) -> int:
         if args.driver == "franka":
             if base is None or args.host is None:
                 raise ValueError("the franka driver needs --host and --base-pose (the arm's place)")
-            from robot.drivers.franka import planner_checks
-            from robot.motion import Planner
-
-            kwargs.update(host=args.host, **planner_checks(Planner(base)))
+            # the executor hands the driver its planner, whose world holds the obstacles: every
+            # command is checked against it before it is sent
+            kwargs["host"] = args.host
         driver = make_driver(args.driver, **kwargs)
         config = ExecuteConfig(speed=args.speed, seed=args.seed)
         report = Executor(scene, driver, base, config).run(plan)
@@ -83,6 +87,14 @@ def cmd_execute(args) -> int:
         print(f"simify execute: error: {exc}", file=sys.stderr)
         return 2
     data = report.to_dict()
+    pictures = []
+    if not args.no_pictures and driver.snapshots():
+        from robot.pictures import write_pictures
+
+        names = [o.name for o in report.objects]
+        snaps = driver.snapshots()
+        pictures = write_pictures(out / "pictures", scene, snaps, names, report.base_pose)
+    data["pictures"] = [str(p.relative_to(out)) for p in pictures]
     atomic_write_text(out / "execution.json", json.dumps(data, indent=2) + "\n")
     placed = sum(o.ok for o in report.objects)
     print(f"placed {placed} of {len(plan['order'])} objects with the {report.driver} driver")
@@ -94,4 +106,6 @@ def cmd_execute(args) -> int:
             f" (plan expected {report.expected_score:.1f} %)"
         )
     print(f"wrote {out / 'execution.json'}")
+    if pictures:
+        print(f"wrote {len(pictures)} pictures to {out / 'pictures'} (execution.png: all of them)")
     return 0 if placed == len(plan["order"]) else 1

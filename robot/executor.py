@@ -10,6 +10,7 @@ the objects came to rest in is compared with the plan's expected score.
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from collections.abc import Callable
@@ -19,7 +20,8 @@ from typing import Any
 import numpy as np
 
 from robot.drivers.base import Driver
-from robot.grasps import filter_pick_place, rank_grasps, sample_grasps, world_parts
+from robot.grasps import filter_pick_place, iter_ranked, sample_grasps, world_parts
+from robot.kinematics import SeededReach
 from robot.motion import (
     BoxObstacle,
     Obstacles,
@@ -50,7 +52,7 @@ class ExecuteConfig:
     Attributes:
         speed: Speed factor of every motion (0 < speed <= 1).
         grasp_samples: Contact samples per object for the grasp sampler.
-        grasps_to_try: Best reachable grasps handed to the planner, per object.
+        grasps_to_try: Reachable grasps handed to the planner, best first, per object.
         rank_pool: Test at most this many of the best collision-free grasps for reachability
             (None: all).
         place_tolerance: An object released farther than this from its goal (m) failed at
@@ -235,6 +237,7 @@ class Executor:
         if hasattr(self.driver, "base_pose"):
             self.driver.base_pose = base
         planner = Planner(base)
+        self.driver.use_planner(planner)  # the franka driver checks commands against its world
         self.driver.start(self.scene, READY)
         q = READY.copy()
         outcomes: list[ObjectOutcome] = []
@@ -289,11 +292,12 @@ class Executor:
         free = filter_pick_place(
             grasps, pick, pick_parts, goal, place_parts, table_z=self.scene.table.top_z
         )
-        ranked = self._rank(planner, free, pick, goal)
-        planner.set_obstacles(obstacles)
+        planner.set_obstacles(obstacles)  # the reachability checks see this object's world
+        reach = SeededReach(planner.ik, READY)
+        ranked = self._rank(free, reach, pick, goal)
         motion, failure = None, "no collision-free, reachable grasp"
         tried = 0
-        for grasp in ranked:
+        for grasp in itertools.islice(ranked, cfg.grasps_to_try):
             tried += 1
             result = plan_pick_and_place(
                 planner,
@@ -304,6 +308,7 @@ class Executor:
                 speed=cfg.speed,
                 held_object=_held_box(obj, pick),
                 object_name=name,
+                ik_seeds=[*reach.solutions(4), READY],
             )
             if isinstance(result, ObjectMotion):
                 motion = result
@@ -366,23 +371,17 @@ class Executor:
         )
         return outcome, q
 
-    def _rank(self, planner: Planner, free: list, pick: np.ndarray, goal: np.ndarray) -> list:
-        """The best grasps the arm reaches at the pick, the place and 10 cm above both.
+    def _rank(self, free: list, reach: SeededReach, pick: np.ndarray, goal: np.ndarray):
+        """The grasps the arm reaches at the pick, the place and 10 cm above both, best first.
 
-        Reachability is an IK query per pose (about 17 ms when it fails), and it dominates the
-        planning time. Measured on Cantilever's smoothie bottle: fewer IK restarts (4 or 8
-        instead of 20) or testing only the best 48-200 grasps found no reachable grasp at all,
-        and testing the poses above the place first was slower (22 s instead of 13 s).
+        Lazy: the planner takes them one by one, so the grasps after the first one it can plan
+        for cost no IK. Each IK query is seeded from the nearest pose solved before (see
+        :class:`robot.kinematics.SeededReach`) and stops at its first collision-free solution.
         """
         pool = sorted(free, key=lambda g: -g.quality)
         if self.config.rank_pool is not None:
             pool = pool[: self.config.rank_pool]
-        return rank_grasps(
-            pool,
-            reachable=lambda pose: planner.ik(pose) is not None,
-            object_poses=[pick, goal, pick + LIFT, goal + LIFT],
-            limit=self.config.grasps_to_try,
-        )
+        return iter_ranked(pool, reach, object_poses=[pick, goal, pick + LIFT, goal + LIFT])
 
     @staticmethod
     def _failed(name, stage, reason, counts, planning, results) -> ObjectOutcome:

@@ -11,12 +11,14 @@ axes: ``z`` the approach out of the palm, fingers closing along ``y``) with its 
 2. :func:`filter_grasps` drops grasps whose hand (fingers wide open, plus the approach stroke)
    meets the table or an obstacle with the object at a given pose; :func:`filter_pick_place`
    applies it at the pick and at the place.
-3. :func:`rank_grasps` orders by quality and keeps the ones a reachability callback accepts.
+3. :func:`rank_grasps` orders by quality and keeps the ones a reachability callback accepts
+   (:func:`iter_ranked` does it lazily).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import itertools
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -310,20 +312,32 @@ def rank_grasps(
     Returns:
         Best first; ties keep their input order.
     """
+    ranked = iter_ranked(grasps, reachable, object_poses=object_poses, try_flipped=try_flipped)
+    return list(itertools.islice(ranked, limit))
+
+
+def iter_ranked(
+    grasps: Sequence[Grasp],
+    reachable: Callable[[np.ndarray], bool] | None = None,
+    *,
+    object_poses: Sequence[np.ndarray] | None = None,
+    try_flipped: bool = True,
+) -> Iterator[Grasp]:
+    """:func:`rank_grasps` lazily: each reachable grasp is tested only when it is asked for.
+
+    A planner that takes the first grasp it can plan for pays for no reachability test of the
+    grasps after it.
+    """
     order = sorted(range(len(grasps)), key=lambda i: -grasps[i].quality)
-    out: list[Grasp] = []
     for i in order:
-        if limit is not None and len(out) >= limit:
-            break
         grasp = grasps[i]
         if reachable is None:
-            out.append(grasp)
+            yield grasp
             continue
         for candidate in (grasp, grasp.flipped()) if try_flipped else (grasp,):
             if _reaches(candidate, reachable, object_poses):
-                out.append(candidate)
+                yield candidate
                 break
-    return out
 
 
 def _reaches(

@@ -7,12 +7,18 @@ starting where the previous one ended, at rest at both ends:
   line into the grasp;
 - ``grasp``: hold while the gripper closes (``gripper=0.0``);
 - ``lift``: straight up by ``lift``;
-- ``transfer``: RRT, carrying the held object, to the hover pose ``lift`` above the place pose;
+- ``transfer``: RRT (or a straight joint-space line where one is free), carrying the held
+  object, to the hover pose ``lift`` above the place pose;
 - ``pre_place``: straight down to ``guard_height`` above the place pose;
 - ``descent``: guarded, slow, straight down to ``overshoot`` below the place pose, so that a
   force guard stops it at contact;
 - ``release``: hold while the gripper opens;
 - ``retreat``: straight back ``approach`` along the TCP's z axis.
+
+The grasp configuration is the first of a few IK solutions (nearest the arm first) from which
+both the approach line (planned backwards, out of the grasp) and the lift line exist, and the
+hover configurations are the tops of straight lines up from place configurations; so neither a
+configuration near a singularity nor one on a branch that cannot go straight in is chosen.
 
 Planning and timing live in :mod:`robot.planning` and :mod:`robot.timing`; this module re-exports
 their public names.
@@ -20,10 +26,13 @@ their public names.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from robot.planning import (
     DEFAULT_BASE_POSE,
+    GOAL_ALTERNATIVES,
     PANDA_REST_QPOS,
     BoxObstacle,
     Obstacles,
@@ -133,6 +142,7 @@ def plan_pick_and_place(
     descent_speed: float = 0.05,
     force_threshold: float = 10.0,
     dt: float = 0.01,
+    ik_seeds: Sequence[np.ndarray] = (),
 ) -> ObjectMotion | PlanningFailure:
     """Plan, time and check the eight segments of one pick-and-place.
 
@@ -153,11 +163,31 @@ def plan_pick_and_place(
         descent_speed: Speed factor of the guarded descent.
         force_threshold: Contact force that stops the descent (N).
         dt: Sample period of the trajectories (s).
+        ik_seeds: More IK start configurations for every goal (e.g. the solutions the grasp's
+            reachability test found); the arm's configuration is always tried first.
 
     Returns:
         The motion, or the failure (stage ``"planning"``, the segment and the reason); on a
-        failure nothing is produced.
+        failure nothing is produced. Either way the planner's world holds ``obstacles`` again,
+        with nothing attached, so reachability tests after it see the same world as before.
     """
+    try:
+        return _pick_and_place(
+            planner, q_start, grasp_pose_world, place_pose_world, obstacles, lift, approach,
+            speed, held_object, object_name, guard_height, overshoot, descent_speed,
+            force_threshold, dt, ik_seeds,
+        )  # fmt: skip
+    finally:
+        planner.detach()
+        planner.set_obstacles(obstacles)
+
+
+def _pick_and_place(
+    planner, q_start, grasp_pose_world, place_pose_world, obstacles, lift, approach, speed,
+    held_object, object_name, guard_height, overshoot, descent_speed, force_threshold, dt,
+    ik_seeds,
+) -> ObjectMotion | PlanningFailure:  # fmt: skip
+    """:func:`plan_pick_and_place` without restoring the planner's world."""
     grasp = np.asarray(grasp_pose_world, dtype=float)
     place = np.asarray(place_pose_world, dtype=float)
     q0 = np.asarray(q_start, dtype=float)
@@ -169,44 +199,58 @@ def plan_pick_and_place(
     retreat_goal = planner.offset_pose(below, [0.0, 0.0, -approach], local=True)
 
     # reachability of every goal first: an unreachable goal fails before any path is planned
-    planner.set_obstacles(obstacles)
-    for name, pose in (("approach", grasp), ("transfer", place)):
-        q = planner.solve_ik(pose, q0)
-        if isinstance(q, PlanningFailure):
-            return PlanningFailure(q.reason, name)
-
     planner.detach()
+    planner.set_obstacles(obstacles)
+    configs = {}
+    for name, pose in (("approach", grasp), ("transfer", place)):
+        found = planner.ik_solutions(pose, q0, seeds=ik_seeds)
+        if isinstance(found, PlanningFailure):
+            return PlanningFailure(found.reason, name)
+        configs[name] = found[:GOAL_ALTERNATIVES]
+
+    # a grasp configuration whose straight approach and lift exist: both lines start from it,
+    # so a configuration near a singularity on the way in or up is never chosen
+    segs = ("approach", "lift")
+    lines = _lines_from(planner, configs["approach"], [pre_grasp, "lift"], lift, segs)
+    if isinstance(lines, PlanningFailure):
+        return lines
+    into_path, lift_path = lines[0][::-1], lines[1]
+
     planner.set_obstacles(
         Obstacles([*obstacles.boxes, held_object], obstacles.points, obstacles.point_radius)
         if held_object is not None
         else obstacles
     )
     segments: list[Segment] = []
-    to_pre = _timed(planner, planner.plan_to_pose(q0, pre_grasp), "approach", speed, dt, False)
+    to_pre = _timed(planner, planner.plan_to_qpos(q0, into_path[0]), "approach", speed, dt, False)
     if isinstance(to_pre, PlanningFailure):
         return to_pre
     planner.set_obstacles(obstacles)
-    into = _timed(planner, planner.plan_line(to_pre.qpos[-1], grasp), "approach", speed, dt)
+    into = _timed(planner, into_path, "approach", speed, dt)
     if isinstance(into, PlanningFailure):
         return into
     segments.append(Segment("approach", concat([to_pre, into])))
     q = into.qpos[-1]
     segments.append(Segment("grasp", hold(q, GRIPPER_TIME, dt), gripper=0.0))
 
-    up_line = planner.plan_line(q, planner.offset_pose(planner.fk(q), up * lift))
-    lifted = _timed(planner, up_line, "lift", speed, dt)
+    lifted = _timed(planner, lift_path, "lift", speed, dt)
     if isinstance(lifted, PlanningFailure):
         return lifted
     segments.append(Segment("lift", lifted))
-    q = lifted.qpos[-1]
+    q_grasp, q = q, lifted.qpos[-1]
 
     carry = held_object is not None
     if held_object is not None:
         in_tcp = np.linalg.inv(pose_to_matrix(grasp)) @ pose_to_matrix(held_object.pose)
-        planner.attach_box(held_object.size, matrix_to_pose(in_tcp))
-    transfer = _timed(
-        planner, planner.plan_to_pose(q, hover, attached=carry), "transfer", speed, dt, carry
-    )
+        planner.attach_box(held_object.size, matrix_to_pose(in_tcp), q_grasp)
+    # hover configurations straight above place configurations: the way down exists
+    ups = [planner.plan_line(p, hover) for p in configs["transfer"]]
+    hovers = [path[-1] for path in ups if not isinstance(path, PlanningFailure)]
+    if not hovers:
+        reason = f"no straight way down to the place pose: {ups[0].reason}"
+        return PlanningFailure(reason, "transfer")
+    to_hover = planner.plan_to_qpos(q, np.stack(hovers), attached=carry)
+    transfer = _timed(planner, to_hover, "transfer", speed, dt, carry)
     if isinstance(transfer, PlanningFailure):
         return transfer
     segments.append(Segment("transfer", transfer))
@@ -239,6 +283,38 @@ def plan_pick_and_place(
         return back
     segments.append(Segment("retreat", back))
     return ObjectMotion(object_name, grasp, place, segments)
+
+
+def _lines_from(
+    planner: Planner, starts: list[np.ndarray], goals: list, lift: float, names: tuple[str, str]
+) -> list[np.ndarray] | PlanningFailure:
+    """Straight lines from the first of ``starts`` from which every line exists.
+
+    Args:
+        planner: The robot, its world set.
+        starts: Candidate start configurations, preferred first.
+        goals: Line goals: a world pose, or ``"lift"`` for ``lift`` m straight up from the start.
+        lift: See ``goals``.
+        names: The segment each line belongs to (for the failure).
+
+    Returns:
+        One ``(N, 7)`` path per goal, or the failure of the first start's first failed line.
+    """
+    first: PlanningFailure | None = None
+    for q in starts:
+        paths = []
+        for goal, name in zip(goals, names):
+            if isinstance(goal, str):
+                goal = planner.offset_pose(planner.fk(q), [0.0, 0.0, lift])
+            path = planner.plan_line(q, goal)
+            if isinstance(path, PlanningFailure):
+                first = first or PlanningFailure(path.reason, name)
+                break
+            paths.append(path)
+        else:
+            return paths
+    assert first is not None
+    return first
 
 
 def motion_duration(motion: ObjectMotion) -> float:

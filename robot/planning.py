@@ -7,16 +7,28 @@ by straight joint-space lines, collision-checked by mplib; :mod:`robot.timing` t
 
 mplib 0.1.1 places an attached body with the base-frame link pose and checks it against the point
 cloud only. So the mplib robot stays at the origin, every obstacle is moved into the base frame,
-and boxes are also sampled into the point cloud (within reach) so that a held object sees them.
+boxes are also sampled into the point cloud (within reach) so that a held object sees them, and
+the planner checks a held box against the arm's own links itself. IK is this package's own
+(:mod:`robot.kinematics`): an exact reach test, then seeded, joint-limited CLIK restarts.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from transforms3d.quaternions import qmult, quat2mat
 
+from robot.kinematics import CLIK_DT, CLIK_MAX_ITER, reach_problem, search_ik
+from robot.obstacles import (  # noqa: F401  (re-exported: the planner's world)
+    TABLE_CLEARANCE,
+    BoxObstacle,
+    Obstacles,
+    box_surface_points,
+    mesh_points,
+    table_box,
+)
 from robot.timing import JointLimits, panda_asset
 from robot.trajectory import GRIPPER_OPEN, PANDA_DOF
 from simify_gym.geometry import matrix_to_pose, pose_to_matrix
@@ -25,47 +37,16 @@ from simify_gym.geometry import matrix_to_pose, pose_to_matrix
 DEFAULT_BASE_POSE = (-0.615, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
 #: A folded, collision-free configuration above the table (ManiSkill's Panda rest pose).
 PANDA_REST_QPOS = (0.0, np.pi / 8, 0.0, -5 * np.pi / 8, 0.0, 3 * np.pi / 4, np.pi / 4)
-#: The table's collision box sits this far below the table top: the base link stands on it.
-TABLE_CLEARANCE = 0.002
 #: Point-cloud points closer than this to the base's vertical axis, below 5 cm, are ignored.
 BASE_RADIUS = 0.2
-#: Shoulder (joint 2) height above the base, and a bound on its distance to the TCP (m).
-SHOULDER_HEIGHT = 0.333
-MAX_REACH = 1.05
 #: Largest joint step between the configurations checked along a path edge (rad).
 EDGE_RESOLUTION = 0.01
-
-
-@dataclass(frozen=True)
-class BoxObstacle:
-    """A box in the world.
-
-    Attributes:
-        name: Unique name (collision reports use it).
-        size: ``(3,)`` full extents (m).
-        pose: ``(7,)`` pose of the box centre, world frame.
-        margin: Clearance the arm keeps from the box (m): the collision box grows by it.
-    """
-
-    name: str
-    size: tuple[float, float, float]
-    pose: tuple[float, ...] = (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
-    margin: float = 0.005
-
-
-@dataclass
-class Obstacles:
-    """What the arm must not touch.
-
-    Attributes:
-        boxes: Boxes (the table, bounding boxes of objects).
-        points: ``(N, 3)`` world points (e.g. object meshes from :func:`mesh_points`), or None.
-        point_radius: Clearance kept from every point (m).
-    """
-
-    boxes: list[BoxObstacle] = field(default_factory=list)
-    points: np.ndarray | None = None
-    point_radius: float = 0.01
+#: IK solutions and line waypoints stay this far inside the arm's joint limits (rad).
+LIMIT_MARGIN = 0.005
+#: Links that hold an attached object: never checked against it.
+HELD_BY = ("panda_hand", "panda_leftfinger", "panda_rightfinger")
+#: IK solutions of a goal pose a path may end at (nearest the start first).
+GOAL_ALTERNATIVES = 4
 
 
 @dataclass(frozen=True)
@@ -85,62 +66,6 @@ class PlanningFailure:
     def __str__(self) -> str:
         seg = f" ({self.segment})" if self.segment else ""
         return f"{self.stage}{seg}: {self.reason}"
-
-
-def table_box(top_z: float = 0.0, size: tuple[float, float] = (3.0, 3.0)) -> BoxObstacle:
-    """The table as a 10 cm thick box whose top lies :data:`TABLE_CLEARANCE` below ``top_z``.
-
-    Args:
-        top_z: Height of the table top (m).
-        size: Extents in x and y, centred on the world origin (m).
-    """
-    z = top_z - TABLE_CLEARANCE - 0.05
-    return BoxObstacle("table", (size[0], size[1], 0.1), (0.0, 0.0, z, 1.0, 0.0, 0.0, 0.0), 0.0)
-
-
-def box_surface_points(size, pose, spacing: float) -> np.ndarray:
-    """Points on a box's surface on a grid of about ``spacing``, in the frame of ``pose``.
-
-    Args:
-        size: ``(3,)`` full extents.
-        pose: ``(7,)`` pose of the box centre.
-        spacing: Grid spacing (m).
-    """
-    half = np.asarray(size, dtype=float) / 2
-    pts = []
-    for axis in range(3):
-        u, v = [a for a in range(3) if a != axis]
-        gu = np.linspace(-half[u], half[u], max(2, int(np.ceil(2 * half[u] / spacing)) + 1))
-        gv = np.linspace(-half[v], half[v], max(2, int(np.ceil(2 * half[v] / spacing)) + 1))
-        uu, vv = np.meshgrid(gu, gv, indexing="ij")
-        for sign in (-1.0, 1.0):
-            face = np.zeros((uu.size, 3))
-            face[:, u], face[:, v], face[:, axis] = uu.ravel(), vv.ravel(), sign * half[axis]
-            pts.append(face)
-    pose = np.asarray(pose, dtype=float)
-    return np.concatenate(pts) @ quat2mat(pose[3:]).T + pose[:3]
-
-
-def mesh_points(mesh, pose=None, spacing: float = 0.01) -> np.ndarray:
-    """Points covering a mesh's surface (area-uniform, about one per ``spacing`` squared), world.
-
-    Args:
-        mesh: A ``trimesh.Trimesh`` in its object frame.
-        pose: ``(7,)`` object pose in the world; None for the identity.
-        spacing: Mean distance between points (m).
-
-    Returns:
-        ``(N, 3)`` points plus the mesh's vertices.
-    """
-    import trimesh
-
-    n = int(np.clip(mesh.area / spacing**2, 32, 20000))
-    pts, _ = trimesh.sample.sample_surface_even(mesh, n, seed=0)
-    pts = np.vstack([pts, mesh.vertices])
-    if pose is None:
-        return np.asarray(pts, dtype=float)
-    pose = np.asarray(pose, dtype=float)
-    return pts @ quat2mat(pose[3:]).T + pose[:3]
 
 
 def _interp_pose(a: np.ndarray, b: np.ndarray, t: float) -> np.ndarray:
@@ -165,8 +90,10 @@ class Planner:
         srdf: Robot SRDF (disabled collision pairs).
         ee_link: The planned link.
         planning_time: RRTConnect's time limit per plan (s).
-        ik_restarts: Random restarts of each IK query.
-        rrt_attempts: RRT tries before giving up.
+        ik_restarts: Random restarts of each IK query (after its seeds).
+        rrt_attempts: RRT tries before giving up (when a path found clips an obstacle; a try
+            that connects nothing in ``planning_time`` ends the search).
+        seed: Seeds the IK's random restarts.
     """
 
     def __init__(
@@ -179,6 +106,7 @@ class Planner:
         planning_time: float = 1.0,
         ik_restarts: int = 20,
         rrt_attempts: int = 3,
+        seed: int = 0,
     ) -> None:
         import mplib
 
@@ -192,10 +120,21 @@ class Planner:
         self.planning_time = planning_time
         self.ik_restarts = ik_restarts
         self.rrt_attempts = rrt_attempts
+        self._rng = np.random.default_rng(seed)
         self.gripper_width = GRIPPER_OPEN
-        self._full_lo, self._full_hi = self._mp.joint_limits[:, 0], self._mp.joint_limits[:, 1]
+        # IK and straight lines keep LIMIT_MARGIN inside the arm's limits: a timed spline
+        # through a waypoint on a limit overshoots it by a fraction of a milliradian
+        margin = np.zeros(len(self._mp.joint_limits))
+        margin[:PANDA_DOF] = LIMIT_MARGIN
+        self._full_lo = self._mp.joint_limits[:, 0] + margin
+        self._full_hi = self._mp.joint_limits[:, 1] - margin
         self._boxes: list[str] = []
         self._has_points = False
+        self._attached = False
+        self._held: tuple | None = None
+        fcl_model = self._mp.robot.get_fcl_model()
+        self._link_names = list(fcl_model.get_collision_link_names())
+        self._link_objects = list(fcl_model.get_collision_objects())
         self._base = np.asarray(base_pose, dtype=float)
         self._base_m = pose_to_matrix(self._base)
         self._base_inv = np.linalg.inv(self._base_m)
@@ -254,17 +193,52 @@ class Planner:
         if self._has_points:
             self._world.update_point_cloud(cloud, res)
 
-    def attach_box(self, size, pose_in_ee) -> None:
-        """Attach a box (a held object) to the end-effector link; ``pose_in_ee`` is ``(7,)``."""
+    def attach_box(self, size, pose_in_ee, q=None) -> None:
+        """Attach a box (a held object) to the end-effector link.
+
+        mplib checks an attached box against the point cloud only; the planner also checks it
+        against the arm's own links (all but the hand and fingers that hold it, and any link
+        the box already overlaps at ``q``, the configuration it is grasped in).
+
+        Args:
+            size: ``(3,)`` full extents (m).
+            pose_in_ee: ``(7,)`` the box centre's pose in the end-effector frame.
+            q: ``(7,)`` the grasp configuration, or None.
+        """
+        from mplib.pymp.collision_detection import fcl
+
         self._world.update_attached_box(np.asarray(size, float), self._ee, np.asarray(pose_in_ee))
+        box = fcl.CollisionObject(fcl.Box(*np.asarray(size, float)), np.zeros(3), [1, 0, 0, 0])
+        self._held = (box, np.asarray(pose_in_ee, dtype=float), set(HELD_BY))
+        if q is not None:
+            self._held[2].update(self._held_hits(q))
 
     def detach(self) -> None:
         """Drop the attached box."""
         self._world.remove_attach()
+        self._held = None
 
     def _flags(self, attached: bool) -> None:
         self._world.set_use_point_cloud(self._has_points)
         self._world.set_use_attach(attached)
+        self._attached = attached
+
+    def _held_hits(self, q: np.ndarray) -> list[str]:
+        """The arm's links (not exempt) that the held box overlaps at ``q``."""
+        from mplib.pymp.collision_detection import fcl
+
+        if self._held is None:
+            return []
+        box, in_ee, exempt = self._held
+        self._world.set_qpos_all(np.asarray(q[:PANDA_DOF], dtype=float))
+        self._pin.compute_forward_kinematics(self._full(q))
+        box.set_transformation(compose(self._pin.get_link_pose(self._ee), in_ee))
+        request = fcl.CollisionRequest()
+        return [
+            name
+            for name, link in zip(self._link_names, self._link_objects)
+            if name not in exempt and fcl.collide(box, link, request).is_collision()
+        ]
 
     def collisions(self, qpos, *, attached: bool = False) -> list[str]:
         """Colliding pairs ``"a-b"`` at ``qpos`` (self and environment); empty when free."""
@@ -272,71 +246,146 @@ class Planner:
         self._mp.robot.set_qpos(self._full(qpos), True)
         self._world.set_qpos_all(self._full(qpos)[:PANDA_DOF])  # also moves the attached box
         res = self._world.collide_full()
-        return sorted({f"{c.link_name1}-{c.link_name2}" for c in res})
+        pairs = {f"{c.link_name1}-{c.link_name2}" for c in res}
+        if attached:
+            pairs |= {f"{link}-held_object" for link in self._held_hits(self._full(qpos))}
+        return sorted(pairs)
 
     def _collides(self, q: np.ndarray) -> bool:
         self._world.set_qpos_all(np.asarray(q[:PANDA_DOF], dtype=float))
-        return bool(self._world.collide())
+        if self._world.collide():
+            return True
+        return bool(self._attached and self._held is not None and self._held_hits(q))
 
     # -- kinematics -------------------------------------------------------------------------
     def solve_ik(
-        self, pose, q_seed=None, *, attached: bool = False
+        self,
+        pose,
+        q_seed=None,
+        *,
+        attached: bool = False,
+        seeds: Sequence[np.ndarray] = (),
+        first: bool = False,
     ) -> np.ndarray | PlanningFailure:
         """Collision-free IK of a world pose, the solution nearest ``q_seed``.
+
+        See :meth:`ik_solutions` for the arguments.
+        """
+        sols = self.ik_solutions(pose, q_seed, attached=attached, seeds=seeds, first=first)
+        return sols if isinstance(sols, PlanningFailure) else sols[0]
+
+    def ik_solutions(
+        self,
+        pose,
+        q_seed=None,
+        *,
+        attached: bool = False,
+        seeds: Sequence[np.ndarray] = (),
+        first: bool = False,
+    ) -> list[np.ndarray] | PlanningFailure:
+        """Distinct collision-free IK solutions of a world pose, nearest ``q_seed`` first.
+
+        A pose that fails the exact reach test (:func:`robot.kinematics.reach_problem`) costs no
+        IK at all; otherwise CLIK starts from ``q_seed``, then ``seeds``, then
+        :attr:`ik_restarts` random configurations (seeded: the same queries in the same order
+        get the same answers).
 
         Args:
             pose: ``(7,)`` goal pose of the end-effector, world frame.
             q_seed: ``(7,)`` configuration to stay near; default the rest pose.
             attached: Also keep the attached box free of collisions.
+            seeds: More start configurations, tried after ``q_seed``.
+            first: Stop at the first solution found (a reachability test) instead of trying
+                every restart.
 
         Returns:
-            ``(7,)`` joint positions within the limits, or the failure with mplib's reason.
+            ``(7,)`` joint positions within the limits, sorted by distance to ``q_seed``, or the
+            failure and why.
         """
-        seed = np.asarray(PANDA_REST_QPOS if q_seed is None else q_seed, dtype=float)
-        shoulder = self._base_m @ np.array([0.0, 0.0, SHOULDER_HEIGHT, 1.0])
-        dist = float(np.linalg.norm(np.asarray(pose[:3], dtype=float) - shoulder[:3]))
-        if dist > MAX_REACH:
-            return PlanningFailure(f"pose {np.round(pose, 3).tolist()} out of reach: {dist:.2f} m "
-                                   f"from the shoulder, the arm reaches {MAX_REACH:.2f} m")
+        seed = np.asarray(PANDA_REST_QPOS if q_seed is None else q_seed, dtype=float)[:PANDA_DOF]
+        goal_m = self._base_inv @ pose_to_matrix(pose)
+        where = np.round(np.asarray(pose, dtype=float), 3).tolist()
+        far = reach_problem(goal_m)
+        if far is not None:
+            return PlanningFailure(f"pose {where} out of reach: {far}")
         self._flags(attached)
-        goal = self.to_base(pose)
-        status, sols = self._mp.IK(goal, self._full(seed), n_init_qpos=self.ik_restarts)
-        if status != "Success" or not sols:
-            return PlanningFailure(f"no collision-free IK for pose {np.round(pose, 3).tolist()} "
-                                   f"({dist:.2f} m from the shoulder): {status}")
-        sols = [np.clip(s[:PANDA_DOF], self.limits.lower, self.limits.upper) for s in sols]
-        return min(sols, key=lambda s: float(np.linalg.norm(s - seed[:PANDA_DOF])))
+        goal = matrix_to_pose(goal_m)
+        self._mp.robot.set_qpos(self._full(seed), True)
+        lo, hi = self._full_lo[:PANDA_DOF], self._full_hi[:PANDA_DOF]
 
-    def ik(self, pose, q_seed=None, *, attached: bool = False) -> np.ndarray | None:
-        """Like :meth:`solve_ik`, None when unreachable (a cheap reachability test for grasps)."""
-        out = self.solve_ik(pose, q_seed, attached=attached)
+        def solve(q0: np.ndarray) -> tuple[np.ndarray, bool]:
+            q, ok, _ = self._pin.compute_IK_CLIK_JL(
+                self._ee, goal, self._full(q0), self._full_lo, self._full_hi,
+                dt=CLIK_DT, max_iter=CLIK_MAX_ITER,
+            )  # fmt: skip
+            return np.clip(q[:PANDA_DOF], lo, hi), bool(ok)
+
+        sols, converged = search_ik(
+            solve,
+            self._collides,
+            [seed, *seeds],
+            lambda: lo + self._rng.random(PANDA_DOF) * (hi - lo),
+            self.ik_restarts,
+            first=first,
+        )
+        if not sols:
+            why = f"all {converged} solutions collide" if converged else "IK did not converge"
+            return PlanningFailure(f"no collision-free IK for pose {where}: {why}")
+        return sorted(sols, key=lambda s: float(np.linalg.norm(s - seed)))
+
+    def ik(
+        self, pose, q_seed=None, *, attached: bool = False, seeds: Sequence[np.ndarray] = ()
+    ) -> np.ndarray | None:
+        """The first solution :meth:`solve_ik` finds, None when unreachable (for grasp ranking)."""
+        out = self.solve_ik(pose, q_seed, attached=attached, seeds=seeds, first=True)
         return None if isinstance(out, PlanningFailure) else out
 
     # -- paths ------------------------------------------------------------------------------
     def plan_to_qpos(
         self, q_start, q_goal, *, attached: bool = False
     ) -> np.ndarray | PlanningFailure:
-        """RRTConnect path ``(N, 7)`` between two configurations, or the failure."""
-        q0, q1 = np.asarray(q_start, float)[:PANDA_DOF], np.asarray(q_goal, float)[:PANDA_DOF]
-        for name, q in (("start", q0), ("goal", q1)):
-            hits = self.collisions(q, attached=attached)
-            if hits:
-                return PlanningFailure(f"{name} configuration in collision: {', '.join(hits)}")
-        if np.allclose(q0, q1, atol=1e-6):
-            return np.stack([q0, q1])
+        """A collision-free path ``(N, 7)`` from a configuration to a goal one, or the failure.
+
+        The straight joint-space line to each goal is tried first (checked every
+        :data:`EDGE_RESOLUTION` rad); then RRTConnect towards all goals at once, whose path is
+        checked as finely and shortened.
+
+        Args:
+            q_start: ``(7,)`` start configuration.
+            q_goal: ``(7,)`` goal configuration, or ``(K, 7)`` alternatives (e.g. IK solutions of
+                one pose, preferred first): the path ends at whichever it reaches.
+            attached: Include the attached box in the checks.
+        """
+        q0 = np.asarray(q_start, float)[:PANDA_DOF]
+        goals = np.atleast_2d(np.asarray(q_goal, float))[:, :PANDA_DOF]
+        hits = self.collisions(q0, attached=attached)
+        if hits:
+            return PlanningFailure(f"start configuration in collision: {', '.join(hits)}")
+        free = [g for g in goals if not self.collisions(g, attached=attached)]
+        if not free:
+            hits = self.collisions(goals[0], attached=attached)
+            return PlanningFailure(f"goal configuration in collision: {', '.join(hits)}")
+        for goal in free:
+            if np.allclose(q0, goal, atol=1e-6):
+                return np.stack([q0, goal])
+            if self.first_collision(np.stack([q0, goal]), attached=attached) is None:
+                return np.stack([q0, goal])
         reason = ""
         for _ in range(self.rrt_attempts):
             self._flags(attached)
             self._mp.robot.set_qpos(self._full(q0), True)
             status, path = self._mp.planner.plan(
-                q0, [q1], range=0.1, time=self.planning_time, planner_name="RRTConnect",
+                q0, free, range=0.1, time=self.planning_time, planner_name="RRTConnect",
                 no_simplification=True,
-            )
+            )  # fmt: skip
             if status != "Exact solution":
+                # the whole time limit spent without connecting: another try rarely connects,
+                # and the next grasp usually does (a clipped path, below, is retried)
                 reason = f"RRTConnect found no collision-free path: {status}"
-                continue
+                break
             path = np.asarray(path, dtype=float)
-            path[0], path[-1] = q0, q1
+            reached = min(free, key=lambda g: float(np.abs(g - path[-1]).max()))
+            path[0], path[-1] = q0, reached
             # OMPL checks its edges coarsely: check them again every EDGE_RESOLUTION rad
             hit = self.first_collision(path, attached=attached)
             if hit is None:
@@ -380,7 +429,13 @@ class Planner:
         return None
 
     def plan_to_pose(
-        self, q_start, pose, obstacles: Obstacles | None = None, *, attached: bool = False
+        self,
+        q_start,
+        pose,
+        obstacles: Obstacles | None = None,
+        *,
+        attached: bool = False,
+        seeds: Sequence[np.ndarray] = (),
     ) -> np.ndarray | PlanningFailure:
         """Collision-free path ``(N, 7)`` from ``q_start`` to a world pose, or the failure.
 
@@ -389,13 +444,14 @@ class Planner:
             pose: ``(7,)`` goal end-effector pose, world frame.
             obstacles: Replace the world's obstacles first; None keeps the current ones.
             attached: Also keep the attached box free of collisions.
+            seeds: More IK start configurations for the goal (see :meth:`solve_ik`).
         """
         if obstacles is not None:
             self.set_obstacles(obstacles)
-        goal = self.solve_ik(pose, q_start, attached=attached)
-        if isinstance(goal, PlanningFailure):
-            return goal
-        return self.plan_to_qpos(q_start, goal, attached=attached)
+        goals = self.ik_solutions(pose, q_start, attached=attached, seeds=seeds)
+        if isinstance(goals, PlanningFailure):
+            return goals
+        return self.plan_to_qpos(q_start, np.stack(goals[:GOAL_ALTERNATIVES]), attached=attached)
 
     def plan_line(
         self,
@@ -432,20 +488,34 @@ class Planner:
         self._mp.robot.set_qpos(q, True)
         path = [q[:PANDA_DOF].copy()]
         for i in range(1, n + 1):
-            target = self.to_base(_interp_pose(a, b, i / n))
-            q_new, ok, _ = self._pin.compute_IK_CLIK_JL(
-                self._ee, target, q, self._full_lo, self._full_hi
-            )
             at = f"{i / n:.0%} along the line"
-            if not ok:
-                return PlanningFailure(f"line leaves the reachable workspace {at}")
-            if np.max(np.abs(q_new[:PANDA_DOF] - q[:PANDA_DOF])) > max_joint_step:
-                return PlanningFailure(f"line passes near a singularity {at}")
-            if check_collision and self._collides(q_new):
-                hits = self.collisions(q_new, attached=attached)
-                return PlanningFailure(f"line collides {at}: {', '.join(hits)}")
-            q = q_new
-            path.append(q[:PANDA_DOF].copy())
+            # a fast stretch (the joints move much for little TCP motion) is taken in finer
+            # steps; a singularity stays fast however fine the steps
+            for parts in (1, 4):
+                q_try, subpath, why = q, [], ""
+                for k in range(1, parts + 1):
+                    t = (i - 1 + k / parts) / n
+                    target = self.to_base(_interp_pose(a, b, t))
+                    q_new, ok, _ = self._pin.compute_IK_CLIK_JL(
+                        self._ee, target, q_try, self._full_lo, self._full_hi
+                    )
+                    if not ok:
+                        return PlanningFailure(f"line leaves the reachable workspace {at}")
+                    if np.max(np.abs(q_new[:PANDA_DOF] - q_try[:PANDA_DOF])) > max_joint_step:
+                        why = f"line passes near a singularity {at}"
+                        break
+                    q_try = q_new
+                    subpath.append(q_try[:PANDA_DOF].copy())
+                if not why:
+                    break
+            if why:
+                return PlanningFailure(why)
+            for q_new in subpath:
+                if check_collision and self._collides(q_new):
+                    hits = self.collisions(q_new, attached=attached)
+                    return PlanningFailure(f"line collides {at}: {', '.join(hits)}")
+            q = self._full(subpath[-1])
+            path.extend(subpath)
         return np.asarray(path)
 
     def offset_pose(self, pose, offset, *, local: bool = False) -> np.ndarray:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from robot.drivers import DRIVERS, DriverUnavailable, make_driver, resample
+from robot.drivers import DRIVERS, DriverError, DriverUnavailable, make_driver, resample
 from robot.drivers.base import check_segment, panda_limits
 from robot.drivers.dry_run import load_trajectories, validate_file
 from robot.drivers.franka import FakeFranka, FrankaDriver
@@ -239,6 +239,35 @@ def test_fake_franka_receives_exactly_the_validated_commands():
         assert why[what] in outcome.reason, outcome.reason
         assert len(fake.commands) == 2000, what  # nothing more was sent
     assert "panda_joint4" in driver.execute(refused["limit"][1]).reason
+
+
+def test_franka_refuses_a_trajectory_through_an_obstacle_of_the_planners_world():
+    """With the executor's planner (its world holds the obstacles) nothing unchecked is sent."""
+    from robot.planning import BoxObstacle, Obstacles, Planner
+
+    planner = Planner()  # base at (-0.615, 0, 0): REST's TCP hangs 17 cm above the origin
+    start = planner.fk(REST)
+    low = planner.ik(planner.offset_pose(start, [0.0, 0.0, -0.13]), REST)  # TCP 4 cm up
+    assert low is not None
+    down = Segment("transfer", smooth(REST, low, 2.0))
+    with pytest.raises(DriverError, match="nothing is sent unchecked"):
+        FrankaDriver(connection=FakeFranka(REST)).start(None, REST)
+
+    block = BoxObstacle("block", (0.12, 0.12, 0.06), (0.0, 0.0, 0.03, 1.0, 0.0, 0.0, 0.0))
+    for world, expected in ((Obstacles(), "reached"), (Obstacles([block]), "error")):
+        planner.set_obstacles(world)
+        fake = FakeFranka(REST)
+        driver = FrankaDriver(connection=fake)
+        driver.use_planner(planner)
+        driver.start(None, REST)
+        result = driver.execute(down)
+        assert result.status == expected, result.reason
+        if expected == "error":
+            assert "refused before sending anything" in result.reason
+            assert "in collision" in result.reason and "block" in result.reason
+            assert fake.commands == [] and fake.motions == 0
+        else:
+            assert len(fake.commands) == 2000 and np.allclose(fake.commands[-1], low)
 
 
 def test_fake_franka_fault_mid_motion_stops_and_reports():

@@ -66,9 +66,33 @@ def plan_for(scene, goal, expected=100.0):
     }  # fmt: skip
 
 
+def full_plan(scene, goal, path):
+    """A complete simify-plan/1 file (what ``simify optimize`` writes), without optimising."""
+    from simify_gym.plan import FORMAT as PLAN_FORMAT
+    from simify_gym.plan import write_plan
+
+    plan = plan_for(scene, goal)
+    plan["format"] = PLAN_FORMAT
+    plan["expected"] = {"reward_mean": 0.05, "reward_std": 0.0, "task_score_mean": 50.0,
+                        "task_score_std": 0.0, "rollouts": 1}  # fmt: skip
+    plan.update(
+        placement_noise={"position_std": 0.0, "rotation_std": 0.0},
+        optimizer={"name": "none", "settings": {}, "generations": 0, "popsize": 1, "rollouts": 0},
+        validation=None,
+        seed=0,
+        timings={"optimize_s": 0.0, "validate_s": 0.0, "total_s": 0.0},
+        height_mode="absolute",
+        created="2026-01-01T00:00:00+00:00",
+    )
+    return write_plan(path, plan)
+
+
 def test_sim_places_a_box_at_its_goal(tmp_path):
+    from robot.pictures import frame_camera, render, scene_parts
+
     scene = box_scene(tmp_path)
-    report = Executor(scene, make_driver("sim"), log=None).run(plan_for(scene, GOAL))
+    driver = make_driver("sim")
+    report = Executor(scene, driver, log=None).run(plan_for(scene, GOAL))
     (outcome,) = report.objects
     assert outcome.ok and outcome.stage == "done", outcome.reason
     assert outcome.position_error < 0.01
@@ -81,6 +105,21 @@ def test_sim_places_a_box_at_its_goal(tmp_path):
     assert descent["status"] in ("stopped", "reached")
     assert outcome.planning_seconds < 10.0  # the target (2 s) is a benchmark's, not a test's
     assert report.executed_score == pytest.approx(50.0, abs=1.0)  # the box's 5 cm of 10 cm
+
+    # snapshots for the pictures: the start, each segment's end, periodic ones in between
+    snaps = driver.snapshots()
+    labels = [s.label for s in snaps if s.label]
+    assert labels == ["start", *segments]
+    assert len(snaps) > len(labels) and np.all(np.diff([s.time for s in snaps]) >= 0)
+    grasped = snaps[[s.label for s in snaps].index("grasp")]
+    assert np.linalg.norm(grasped.objects["box"][:3] - np.array(START)) < 0.01
+    # the arm is drawn where the sim says: with it, many pixels change (hand over the box)
+    camera = frame_camera(scene, snaps, report.base_pose, width=160, height=120)
+    with_arm = render(scene_parts(scene, grasped), camera)
+    without = render(scene_parts(scene, grasped, arm=False), camera)
+    changed = np.any(with_arm != without, axis=-1)
+    assert 0.03 < changed.mean() < 0.9
+    assert len(np.unique(without.reshape(-1, 3), axis=0)) > 10  # table and box shaded, too
 
 
 def test_unreachable_goal_fails_at_planning_and_moves_nothing(tmp_path):
@@ -96,12 +135,27 @@ def test_unreachable_goal_fails_at_planning_and_moves_nothing(tmp_path):
 
 
 def test_dry_run_writes_valid_trajectories(tmp_path):
+    from robot.drivers.dry_run import DryRunDriver
+
+    class Spy(DryRunDriver):  # records the planner the executor hands over (franka checks it)
+        planner = None
+
+        def use_planner(self, planner):
+            assert self.scene is None  # before start
+            self.planner = planner
+
     scene = box_scene(tmp_path)
     path = tmp_path / "traj.json"
-    report = Executor(scene, make_driver("dry-run", path=path), log=None).run(
-        plan_for(scene, GOAL)
-    )
+    driver = Spy(path=path)
+    report = Executor(scene, driver, log=None).run(plan_for(scene, GOAL))
     assert report.objects[0].ok and report.executed_score is None
+    assert np.allclose(driver.planner.base_pose, report.base_pose)
+    # its world holds the table after planning: a hand pushed below the table top collides
+    planner = driver.planner
+    high = planner.ik(np.array([*GOAL[:2], 0.2, 0.0, 1.0, 0.0, 0.0]))
+    assert high is not None and planner.collisions(high) == []
+    down = planner.plan_line(high, [*GOAL[:2], -0.02, 0.0, 1.0, 0.0, 0.0], check_collision=False)
+    assert any("table" in pair for pair in planner.collisions(down[-1]))
     assert validate_file(path) == []
     data = json.loads(path.read_text())
     assert len(data["segments"]) == 8
@@ -117,11 +171,35 @@ def test_cli_execute_and_refusals(tmp_path, capsys):
     assert "simify execute: error" in capsys.readouterr().err
 
 
+def test_cli_execute_in_sim_writes_pictures(tmp_path, capsys):
+    from PIL import Image
+
+    scene = box_scene(tmp_path)
+    plan = full_plan(scene, GOAL, tmp_path / "plan.json")
+    run = tmp_path / "run"
+    assert main(["execute", str(plan), "--out", str(run)]) == 0
+    assert "pictures" in capsys.readouterr().out
+    report = json.loads((run / "execution.json").read_text())
+    names = [
+        "00_start.png", "01_box_approach.png", "02_box_grasp.png", "03_box_lift.png",
+        "04_box_transfer.png", "05_box_release.png", "06_end.png", "execution.png",
+        "execution.gif",
+    ]  # fmt: skip
+    assert report["pictures"] == [f"pictures/{n}" for n in names]
+    for name in names[:-1]:
+        image = Image.open(run / "pictures" / name)
+        assert image.format == "PNG" and image.size[0] >= 480
+        assert len(np.unique(np.asarray(image).reshape(-1, 3), axis=0)) > 50  # not blank
+    grid = Image.open(run / "pictures" / "execution.png")
+    assert grid.size == (4 * 480, 2 * 360)  # 7 tiles, 4 a row
+    assert Image.open(run / "pictures" / "execution.gif").n_frames > 5
+
+
 def test_cli_refuses_a_plan_of_another_scene(tmp_path, capsys):
     from simify_gym.builtin import builtin_scene_dir
 
     plan_file = tmp_path / "plan.json"
-    args = ["--num-envs", "8", "--generations", "1", "--no-validation", "--workers", "1"]
+    args = ["--num-envs", "8", "--generations", "1", "--no-validation", "--processes", "1"]
     assert main(["optimize", "Simify-Stacking", *args, "--out", str(tmp_path), "--quiet"]) == 0
     code = main(["execute", str(plan_file), "--scene", str(builtin_scene_dir("dominoes")),
                  "--driver", "dry-run"])  # fmt: skip
@@ -147,7 +225,7 @@ def test_execute_real_example_rehearses_from_a_frame(tmp_path, monkeypatch):
     intrinsics = Intrinsics(fx=300, fy=300, cx=160, cy=120, width=320, height=240)
     frame = render([table, box], intrinsics, look_at((0.1, -0.6, 0.5), (0, -0.1, 0))).frame
     write_input(tmp_path / "frame", [frame])
-    args = ["--num-envs", "8", "--generations", "1", "--no-validation", "--workers", "1"]
+    args = ["--num-envs", "8", "--generations", "1", "--no-validation", "--processes", "1"]
     out = tmp_path / "opt"
     assert main(["optimize", "Simify-Scene", "--scene", str(scene.root), *args,
                  "--out", str(out), "--quiet"]) == 0  # fmt: skip

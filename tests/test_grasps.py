@@ -13,6 +13,7 @@ from robot.grasps import (
     Grasp,
     filter_grasps,
     filter_pick_place,
+    iter_ranked,
     rank_grasps,
     sample_grasps,
     world_parts,
@@ -240,6 +241,40 @@ def test_rank_by_quality_and_reachability(box_grasps):
     strict = rank_grasps(shuffled, reachable, object_poses=[UPRIGHT], try_flipped=False)
     assert len(strict) < len(picked)
     assert rank_grasps(shuffled, lambda p: False) == []
+
+    # lazily: the first reachable grasp costs only the tests of the grasps before it
+    calls = []
+
+    def counted(pose):
+        calls.append(pose)
+        return reachable(pose)
+
+    first = next(iter_ranked(shuffled, counted, object_poses=[UPRIGHT, UPRIGHT]))
+    assert first.quality == picked[0].quality
+    best_first = sorted(shuffled, key=lambda g: -g.quality)
+    skipped = best_first.index(next(g for g in best_first if g.quality == first.quality))
+    assert len(calls) <= 2 * (2 * skipped + 2)  # two poses each, and maybe the flipped one
+
+
+def test_seeded_reach_starts_from_the_nearest_solved_pose():
+    from robot.kinematics import SeededReach
+
+    seen = []
+
+    def ik(pose, q_seed, seeds):
+        seen.append((np.asarray(q_seed).copy(), list(seeds)))
+        return None if pose[0] > 0.9 else np.full(7, pose[0])  # "solution" = x, everywhere
+
+    home = np.zeros(7)
+    reach = SeededReach(ik, home)
+    pose = np.array([0.1, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+    assert reach(pose) and np.allclose(seen[-1][0], home) and seen[-1][1] == []
+    assert reach(pose + [0.4, 0, 0, 0, 0, 0, 0])
+    assert np.allclose(seen[-1][0], 0.1)  # seeded from the pose solved before
+    assert not reach(pose + [0.9, 0, 0, 0, 0, 0, 0])  # x = 1.0 > 0.9: unreachable
+    assert np.allclose(seen[-1][0], 0.5) and np.allclose(seen[-1][1][0], home)  # nearest: 0.5
+    assert reach.queries == 3 and reach.reached == 2
+    assert [q[0] for q in reach.solutions(2)] == [0.5, 0.1]  # newest first
 
 
 def test_flipped_grasp_is_the_same_hold(box_grasps):

@@ -193,3 +193,33 @@ def test_obstacle_on_straight_path_is_avoided(planner):
         assert isinstance(out, PlanningFailure) and out.reason
     finally:
         planner.set_obstacles(Obstacles([table_box()]))
+
+
+def test_held_box_is_checked_against_the_arms_own_links():
+    """mplib checks an attached box against the point cloud only; the planner adds the arm."""
+    pl = Planner()  # no obstacles at all: only the held box can collide
+    q = np.array(PANDA_REST_QPOS)
+    pl.attach_box([0.5, 0.5, 0.5], [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+    hits = pl.collisions(q, attached=True)
+    assert "panda_link5-held_object" in hits and pl.collisions(q) == []
+    assert pl.first_collision(np.stack([q, q]), attached=True) is not None
+    # links the box already overlaps where it is grasped are exempt (a conservative box)
+    pl.attach_box([0.5, 0.5, 0.5], [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], q)
+    assert pl.collisions(q, attached=True) == []
+    pl.detach()
+    assert pl.collisions(q, attached=True) == []
+
+
+def test_reach_test_is_exact_where_the_ik_succeeds():
+    """The reach test never rejects a pose the arm reaches (FK of random configurations)."""
+    from robot.kinematics import reach_problem
+    from simify_gym.geometry import pose_to_matrix
+
+    pl = Planner(base_pose=(0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0))
+    rng = np.random.default_rng(0)
+    lo, hi = pl.limits.lower, pl.limits.upper
+    for q in lo + rng.random((300, 7)) * (hi - lo):
+        assert reach_problem(pose_to_matrix(pl.fk(q))) is None
+    far = pose_to_matrix([0.0, 1.2, 0.3, 1.0, 0.0, 0.0, 0.0])
+    assert "reaches" in reach_problem(far)
+    assert pl.ik([0.0, 1.2, 0.3, 1.0, 0.0, 0.0, 0.0]) is None

@@ -96,6 +96,24 @@ class SegmentResult:
         }
 
 
+@dataclass
+class Snapshot:
+    """Where everything was at one instant of an execution (for pictures).
+
+    Attributes:
+        label: The segment that just ended (``"approach"``, ...), ``"start"``, or ``""`` for a
+            periodic snapshot during a segment.
+        time: Seconds of motion since the start.
+        links: Pose ``(7,)`` of every robot link, world frame.
+        objects: Pose ``(7,)`` of every object, world frame.
+    """
+
+    label: str
+    time: float
+    links: dict[str, np.ndarray]
+    objects: dict[str, np.ndarray]
+
+
 class Driver(abc.ABC):
     """Executes motion segments on an arm, simulated, real or imagined.
 
@@ -135,6 +153,22 @@ class Driver(abc.ABC):
     @abc.abstractmethod
     def close(self) -> None:
         """Release what the driver holds (simulation, connection); safe to call twice."""
+
+    def use_planner(self, planner: Any) -> None:
+        """Take the executor's planner before :meth:`start`.
+
+        While a segment the planner planned runs, the planner's world holds the scene's
+        obstacles as they are then (the other objects, the table), so a driver that checks
+        commands before sending them (``franka``) checks them against that world. Default:
+        ignored.
+
+        Args:
+            planner: A :class:`robot.planning.Planner`.
+        """
+
+    def snapshots(self) -> list[Snapshot]:
+        """Snapshots recorded during execution (the ``sim`` driver's); empty by default."""
+        return []
 
     def frames(self) -> list[np.ndarray]:
         """RGB frames recorded during execution (``(H, W, 3)`` uint8); empty without a renderer."""

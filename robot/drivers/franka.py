@@ -4,12 +4,13 @@ Nothing reaches the arm before the whole segment has been checked: the trajector
 finite numbers, joint and velocity limits), then the exact commands that will be streamed at
 the robot's control period (joint limits, velocities and accelerations by finite differences
 from the measured start, the TCP inside a workspace box through a forward-kinematics callback,
-and a collision-check callback). Commands go through an injected connection object
-(:class:`FrankaConnection`); :class:`PylibfrankaConnection` speaks to a real arm and
-:class:`FakeFranka` is a documented test double with the same interface. A guarded segment reads
-the robot's estimated external force and, past its threshold, decelerates to a stop and holds.
-Any error mid-motion stops the arm and reports the segment and its stage; the driver then refuses
-further segments until it is started again.
+and collision checks: a callback, and the executor's planner, whose world holds the scene's
+obstacles, once :meth:`FrankaDriver.use_planner` has handed it over). Commands go through an
+injected connection object (:class:`FrankaConnection`); :class:`PylibfrankaConnection` speaks
+to a real arm and :class:`FakeFranka` is a documented test double with the same interface. A
+guarded segment reads the robot's estimated external force and, past its threshold, decelerates
+to a stop and holds. Any error mid-motion stops the arm and reports the segment and its stage;
+the driver then refuses further segments until it is started again.
 """
 
 from __future__ import annotations
@@ -60,7 +61,9 @@ def planner_checks(planner: Any) -> dict[str, Any]:
     """
 
     def collision_check(qs: np.ndarray, segment: Segment) -> np.ndarray:
-        return np.array([not segment.guarded and bool(planner.collisions(q)) for q in qs])
+        if segment.guarded:
+            return np.zeros(len(qs), dtype=bool)
+        return np.array([bool(planner.collisions(q)) for q in qs])
 
     return {"fk": planner.fk, "collision_check": collision_check}
 
@@ -286,9 +289,13 @@ class FrankaDriver(Driver):
         connection: An object with the :class:`FrankaConnection` interface; without one,
             ``host`` opens a :class:`PylibfrankaConnection` (needs the ``franka`` extra).
         host: The robot's FCI address when no connection is given.
-        fk: Forward kinematics of the TCP for the workspace check (required).
-        collision_check: Collision check of configurations (required); for a guarded segment
-            it should allow the contact the segment is planned to make.
+        fk: Forward kinematics of the TCP for the workspace check; default the planner's.
+        collision_check: Collision check of configurations; for a guarded segment it should
+            allow the contact the segment is planned to make. A planner's check (see
+            :meth:`use_planner`) runs as well: a command is refused if either finds a collision.
+        planner: A :class:`robot.planning.Planner` whose world holds the obstacles (the
+            executor hands over its own through :meth:`use_planner`). Without a planner, both
+            ``fk`` and ``collision_check`` are required before :meth:`start`.
         workspace: ``(low, high)`` corners of the box the TCP must stay in (m).
         pose_estimator: ``name -> pose`` callback (e.g. an RGB-D frame registered against the
             scene's meshes) for :meth:`object_pose`.
@@ -310,6 +317,7 @@ class FrankaDriver(Driver):
         host: str | None = None,
         fk: ForwardKinematics | None = None,
         collision_check: CollisionCheck | None = None,
+        planner: Any = None,
         workspace: tuple = DEFAULT_WORKSPACE,
         pose_estimator: Callable[[str], np.ndarray] | None = None,
         limits: JointLimits | None = None,
@@ -325,14 +333,10 @@ class FrankaDriver(Driver):
             if host is None:
                 raise DriverError("the franka driver needs host= (the FCI address) or connection=")
             connection = PylibfrankaConnection(host)
-        if fk is None or collision_check is None:
-            raise DriverError(
-                "the franka driver needs fk= (TCP forward kinematics, for the workspace check)"
-                " and collision_check= callbacks: nothing is sent unchecked"
-            )
         self.connection = connection
         self.fk = fk
         self.collision_check = collision_check
+        self.planner = planner
         self.workspace = tuple(np.asarray(c, dtype=float) for c in workspace)
         self.pose_estimator = pose_estimator
         self.limits = limits or panda_limits()
@@ -347,8 +351,38 @@ class FrankaDriver(Driver):
         self._fault: str | None = None
 
     # ------------------------------------------------------------------ lifecycle
+    def use_planner(self, planner: Any) -> None:
+        """Check every command against ``planner``'s world too (see :meth:`Driver.use_planner`).
+
+        Args:
+            planner: A :class:`robot.planning.Planner`: its ``fk`` serves the workspace check
+                when no ``fk`` was given, its ``collisions`` the collision check.
+        """
+        self.planner = planner
+
+    def _checks(self) -> tuple[ForwardKinematics, list[CollisionCheck]]:
+        """The forward kinematics and every collision check a command must pass."""
+        checks = [self.collision_check] if self.collision_check is not None else []
+        fk = self.fk
+        if self.planner is not None:
+            planned = planner_checks(self.planner)
+            checks.append(planned["collision_check"])
+            fk = fk or planned["fk"]
+        if fk is None or not checks:
+            raise DriverError(
+                "the franka driver needs fk= (TCP forward kinematics, for the workspace check)"
+                " and collision_check= callbacks, or a planner (planner= or use_planner()):"
+                " nothing is sent unchecked"
+            )
+        return fk, checks
+
     def start(self, scene: Any, q_start: np.ndarray) -> None:
-        """Check that the arm is at ``q_start`` and clear any earlier fault."""
+        """Check that the arm is at ``q_start`` and clear any earlier fault.
+
+        Raises:
+            DriverError: The arm is elsewhere, or there is nothing to check commands with.
+        """
+        self._checks()
         q = np.asarray(q_start, dtype=float)
         measured = self.connection.read_state().q
         gap = float(np.abs(measured - q).max())
@@ -430,11 +464,12 @@ class FrankaDriver(Driver):
             raise CommandCheckError(problems)
 
     def _check_space(self, segment: Segment, commands: np.ndarray, period: float) -> None:
+        fk, collision_checks = self._checks()
         stride = max(1, int(round(self.check_period / period)))
         index = np.unique(np.append(np.arange(0, len(commands), stride), len(commands) - 1))
         low, high = self.workspace
         for i in index:
-            tcp = np.asarray(self.fk(commands[i]), dtype=float)
+            tcp = np.asarray(fk(commands[i]), dtype=float)
             p = tcp[:3, 3] if tcp.shape == (4, 4) else tcp.reshape(-1)[:3]
             if np.any(p < low) or np.any(p > high):
                 raise CommandCheckError(
@@ -443,14 +478,26 @@ class FrankaDriver(Driver):
                         f" the workspace box {low.tolist()} .. {high.tolist()}"
                     ]
                 )
-        hits = np.asarray(self.collision_check(commands[index], segment), dtype=bool)
-        if hits.shape != index.shape:
-            raise CommandCheckError(
-                [f"{segment.name}: collision_check returned shape {hits.shape}, not {index.shape}"]
-            )
-        if hits.any():
-            i = int(index[np.argmax(hits)])
-            raise CommandCheckError([f"{segment.name}: command {i}: the arm would be in collision"])
+        for check in collision_checks:
+            hits = np.asarray(check(commands[index], segment), dtype=bool)
+            if hits.shape != index.shape:
+                raise CommandCheckError(
+                    [f"{segment.name}: a collision check returned shape {hits.shape},"
+                     f" not {index.shape}"]
+                )  # fmt: skip
+            if hits.any():
+                i = int(index[np.argmax(hits)])
+                what = self._collision_names(commands[i], check)
+                raise CommandCheckError(
+                    [f"{segment.name}: command {i}: the arm would be in collision{what}"]
+                )
+
+    def _collision_names(self, q: np.ndarray, check: CollisionCheck) -> str:
+        """`` (a-b, ...)``: the colliding pairs the planner names, when the planner found them."""
+        if self.planner is None or check is self.collision_check:
+            return ""
+        pairs = self.planner.collisions(q)
+        return f" ({', '.join(pairs)})" if pairs else ""
 
     # ------------------------------------------------------------------ execution
     def execute(self, segment: Segment) -> SegmentResult:

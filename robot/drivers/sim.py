@@ -30,6 +30,7 @@ from robot.drivers.base import (
     DriverError,
     JointLimits,
     SegmentResult,
+    Snapshot,
     check_segment,
     panda_limits,
     resample,
@@ -127,6 +128,9 @@ class SimDriver(Driver):
             (none exists with ``render_backend="none"``: :meth:`frames` is then empty).
         render_backend: ManiSkill's render backend; ``"none"`` runs without Vulkan.
         sim_config: More ManiSkill ``sim_config`` entries.
+        snapshot_every: Record a :class:`~robot.drivers.base.Snapshot` (every link's and
+            object's pose, for :mod:`robot.pictures`) this often (s of simulated time), besides
+            one at the start and at the end of every segment; None: only those.
     """
 
     name = "sim"
@@ -144,6 +148,7 @@ class SimDriver(Driver):
         record_every: int | None = None,
         render_backend: str = "none",
         sim_config: dict | None = None,
+        snapshot_every: float | None = 0.2,
     ):
         if sim_freq % control_freq:
             raise ValueError(f"sim_freq {sim_freq} must be a multiple of control_freq")
@@ -159,6 +164,9 @@ class SimDriver(Driver):
         self.record_every = record_every
         self.render_backend = render_backend
         self.sim_config = dict(sim_config or {})
+        self.snapshot_every = snapshot_every
+        self._snapshots: list[Snapshot] = []
+        self._links: list[Any] = []
         self.limits: JointLimits = panda_limits()
         self.env: _ArmEnv | None = None
         self.steps = 0  # control steps executed
@@ -214,6 +222,9 @@ class SimDriver(Driver):
         gripper_cfg = self.env.agent.controller.controllers["gripper"].config
         self._finger_range = (float(gripper_cfg.lower), float(gripper_cfg.upper))
         self._frames = []
+        self._links = list(self.env.agent.robot.get_links())
+        self._snapshots = []
+        self._snap("start")
 
     def close(self) -> None:
         """Close the simulation."""
@@ -263,6 +274,16 @@ class SimDriver(Driver):
                 total += sign * np.sum([p.impulse for p in contact.points], axis=0)
         return total / px.timestep
 
+    def snapshots(self) -> list[Snapshot]:
+        """Snapshots so far: the start, every segment's end (labelled), and periodic ones."""
+        return list(self._snapshots)
+
+    def _snap(self, label: str) -> None:
+        env = self._require()
+        links = {link.name: link.pose.raw_pose[0].numpy().astype(float) for link in self._links}
+        objects = {n: self.object_pose(n) for n in env.objects}
+        self._snapshots.append(Snapshot(label, self.steps * self.dt, links, objects))
+
     def frames(self) -> list[np.ndarray]:
         """Frames recorded so far (empty: no renderer exists with ``render_backend="none"``)."""
         return list(self._frames)
@@ -278,6 +299,9 @@ class SimDriver(Driver):
         self._last_target = np.asarray(q_target, dtype=float)
         self.step_seconds += time.perf_counter() - tic
         self.steps += 1
+        every = None if self.snapshot_every is None else round(self.snapshot_every / self.dt)
+        if every and self.steps % every == 0:
+            self._snap("")
         if self.record_every and env.render_mode and self.steps % self.record_every == 0:
             image = env.render()
             self._frames.append(np.asarray(image[0].cpu().numpy(), dtype=np.uint8))
@@ -289,7 +313,9 @@ class SimDriver(Driver):
         if problems:
             return self._result(segment, "error", 0.0, "; ".join(problems), 0.0, 0.0)
         try:
-            return self._execute(segment)
+            result = self._execute(segment)
+            self._snap(segment.name)
+            return result
         except Exception as exc:  # a failed physics step must stop the arm
             try:
                 self.hold()
