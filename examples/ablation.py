@@ -2,7 +2,9 @@
 
 Run: ``python examples/ablation.py [--seeds 5] [--eval-repeats 2048] [--workers N]``.
 
-Methods (all with the same search budget, ``--num-envs`` x ``--generations`` rollouts):
+Each task is searched with its config (:mod:`simify_gym.search_configs`: population,
+generations and height mode; ``--num-envs`` / ``--generations`` override them). Methods (all
+with the same search budget per task, ``num_envs`` x ``generations`` rollouts, in the same env):
 
 * ``random``: uniform random arrangements (poses and orders; the paper's MeshGen-Rand), the
   best single rollout is chosen;
@@ -32,6 +34,7 @@ import numpy as np
 import optim
 import simify_gym  # noqa: F401  (registers the Simify-* ids)
 from simify_gym.files import atomic_write_text
+from simify_gym.search_configs import search_config
 
 TASKS = {
     "stacking": "Simify-Stacking",
@@ -52,8 +55,11 @@ RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def make_env(task: str, num_envs: int, workers: int):
-    """The unwrapped batched env of a task."""
-    return gym.make(TASKS[task], num_envs=num_envs, num_workers=workers).unwrapped
+    """The unwrapped batched env of a task, with its search config's height mode."""
+    height_mode = search_config(TASKS[task]).height_mode
+    return gym.make(
+        TASKS[task], num_envs=num_envs, num_workers=workers, height_mode=height_mode
+    ).unwrapped
 
 
 def task_scores(env, rewards: np.ndarray) -> np.ndarray:
@@ -197,20 +203,26 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     common_args(parser, seeds=5, out=RESULTS / "ablation.json")
     parser.add_argument("--methods", nargs="+", choices=list(METHODS), default=list(METHODS))
-    parser.add_argument("--num-envs", type=int, default=1024)
-    parser.add_argument("--generations", type=int, default=16)
+    parser.add_argument("--num-envs", type=int, default=None, help="default: each task's config")
+    parser.add_argument("--generations", type=int, default=None, help="default: task config")
     args = parser.parse_args()
-    if min(args.seeds, args.num_envs, args.generations, args.eval_repeats, args.workers) < 1:
+    numbers = [args.seeds, args.eval_repeats, args.workers]
+    numbers += [v for v in (args.num_envs, args.generations) if v is not None]
+    if min(numbers) < 1:
         parser.error("--seeds, --num-envs, --generations, --eval-repeats, --workers must be >= 1")
 
     settings = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
     settings["eval_seed"] = f"{EVAL_SEED_OFFSET} + seed"
+    settings["search_configs"] = {t: search_config(TASKS[t]).to_dict() for t in args.tasks}
     runs: list[dict] = []
     total = len(args.tasks) * len(args.methods) * args.seeds
     start = time.perf_counter()
     for task in args.tasks:
         built = time.perf_counter()
-        env = make_env(task, args.num_envs, args.workers)
+        config = search_config(TASKS[task])
+        num_envs = args.num_envs or config.num_envs
+        generations = args.generations or config.generations
+        env = make_env(task, num_envs, args.workers)
         print(f"{TASKS[task]}: env built in {time.perf_counter() - built:.1f} s", flush=True)
         try:
             for method in args.methods:
@@ -220,7 +232,7 @@ def main() -> None:
                         env,
                         name,
                         validate,
-                        generations=args.generations,
+                        generations=generations,
                         seed=seed,
                         validation_candidates=args.validation_candidates,
                         validation_repeats=args.validation_repeats,

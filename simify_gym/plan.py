@@ -139,6 +139,7 @@ def make_plan(
         "seed": None if seed is None else int(seed),
         "timings": {k: float(v) for k, v in timings.items()},
         "height_mode": env.height_mode,
+        "action": [float(v) for v in np.clip(_as_numpy(action).reshape(-1), -1.0, 1.0)],
         "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }
     if notes is not None:
@@ -320,28 +321,30 @@ def plan_to_action(
 ) -> np.ndarray:
     """Encode a plan's order and goal poses back into an action of ``env``.
 
+    An env with ``height_mode="absolute"`` gets the goal poses as they are (a plan's goal
+    heights are absolute). An env with ``height_mode="drop"`` replays the plan's own
+    ``action`` (its z entries are gaps, resolved at placement time under noise as during the
+    search); that needs a drop plan that records its action, and the action must decode to
+    the plan's order, x, y and orientations.
+
     Args:
         plan: A validated plan.
-        env: An (unwrapped) env of the plan's scene with ``height_mode == "absolute"``
-            (a plan's goal heights are absolute).
+        env: An (unwrapped) env of the plan's scene.
         plan_file: Named in errors.
         strict: Raise if a goal pose cannot be expressed by the env's action (outside the
-            task's bounds, or off its fixed dofs); with False it is clipped silently.
+            task's bounds, or off its fixed dofs); with False it is clipped silently (absolute
+            mode only; a drop replay is always checked).
 
     Returns:
         A ``(1, dim)`` float64 action in ``[-1, 1]`` that decodes to the plan's arrangement.
 
     Raises:
-        ValueError: The env is not in absolute height mode.
-        PlanError: The plan's objects are not the env's movable objects, or (``strict``) a
-            goal pose is not reachable through the action.
+        ValueError: A drop env with a plan that was not searched in drop mode.
+        PlanError: The plan's objects are not the env's movable objects, (``strict``) a goal
+            pose is not reachable through the action, or a drop plan's ``action`` is missing
+            or does not match its goal poses.
 
     """
-    if env.height_mode != "absolute":
-        raise ValueError(
-            f"plan_to_action needs an env with height_mode='absolute', not {env.height_mode!r}: "
-            "a plan's goal heights are absolute"
-        )
     movable = [o.name for o in env.scene_spec.movable]
     names = [o["name"] for o in plan["objects"]]
     if sorted(names) != sorted(movable):
@@ -356,19 +359,77 @@ def plan_to_action(
     for obj in plan["objects"]:
         pose = obj["goal_pose"]
         poses[0, index[obj["name"]]] = [*pose["p"], *pose["q"]]
+    if env.height_mode == "drop":
+        return _drop_action(plan, env, order, poses, plan_file)
+    if env.height_mode != "absolute":
+        raise ValueError(f"unknown height_mode {env.height_mode!r}")
     action = env.encode(Arrangement(order=order, poses=poses))
     if strict:
-        back = env.decode(action).poses[0]
-        for k, obj in enumerate(plan["objects"]):
-            i = index[obj["name"]]
-            dp = float(np.linalg.norm(back[i, :3] - poses[0, i, :3]))
-            da = float(quat_angle(back[i, 3:], poses[0, i, 3:]))
-            if dp > _POSITION_TOL or da > _ANGLE_TOL:
+        _check_replay(plan, env.decode(action), poses, index, plan_file, check_z=True)
+    return action
+
+
+def _drop_action(
+    plan: dict[str, Any],
+    env: Any,
+    order: np.ndarray,
+    poses: np.ndarray,
+    plan_file: str | os.PathLike,
+) -> np.ndarray:
+    """The recorded action of a drop plan, checked against its order and goal poses."""
+    if plan["height_mode"] != "drop":
+        raise ValueError(
+            f"an env with height_mode='drop' replays a drop plan's action; this plan was "
+            f"searched with height_mode={plan['height_mode']!r}: use an absolute env"
+        )
+    if "action" not in plan:
+        raise PlanError(
+            plan_file, "action", "a drop plan needs its action to be replayed in drop mode"
+        )
+    action = np.asarray(plan["action"], dtype=np.float64).reshape(1, -1)
+    if action.shape[1] != env.codec.dim:
+        raise PlanError(
+            plan_file,
+            "action",
+            f"has {action.shape[1]} numbers but this env's actions have {env.codec.dim}",
+        )
+    decoded = env.decode(action)
+    if not np.array_equal(decoded.order, order):
+        raise PlanError(plan_file, "action", "decodes to another placement order than 'order'")
+    index = {o.name: i for i, o in enumerate(env.scene_spec.movable)}
+    _check_replay(plan, decoded, poses, index, plan_file, check_z=False, field="action")
+    return action
+
+
+def _check_replay(
+    plan: dict[str, Any],
+    decoded: Arrangement,
+    poses: np.ndarray,
+    index: dict[str, int],
+    plan_file: str | os.PathLike,
+    *,
+    check_z: bool,
+    field: str | None = None,
+) -> None:
+    """Raise unless every decoded goal pose is the plan's (z only with ``check_z``)."""
+    back = decoded.poses[0]
+    axes = slice(0, 3) if check_z else slice(0, 2)
+    for k, obj in enumerate(plan["objects"]):
+        i = index[obj["name"]]
+        dp = float(np.linalg.norm(back[i, axes] - poses[0, i, axes]))
+        da = float(quat_angle(back[i, 3:], poses[0, i, 3:]))
+        if dp > _POSITION_TOL or da > _ANGLE_TOL:
+            if field is not None:
                 raise PlanError(
                     plan_file,
-                    f"objects[{k}].goal_pose",
-                    f"goal pose of {obj['name']!r} is outside this env's task bounds or fixed "
-                    f"dofs (replay would move it by {dp * 1000:.1f} mm and {np.degrees(da):.2f} "
-                    "deg); pass strict=False to clip",
+                    field,
+                    f"decodes to another goal pose of {obj['name']!r} than objects[{k}] "
+                    f"({dp * 1000:.1f} mm, {np.degrees(da):.2f} deg away)",
                 )
-    return action
+            raise PlanError(
+                plan_file,
+                f"objects[{k}].goal_pose",
+                f"goal pose of {obj['name']!r} is outside this env's task bounds or fixed "
+                f"dofs (replay would move it by {dp * 1000:.1f} mm and {np.degrees(da):.2f} "
+                "deg); pass strict=False to clip",
+            )

@@ -38,7 +38,11 @@ def _worker_main(conn, scene_root: str, num_envs: int, kwargs: dict) -> None:
         conn.send(("error", traceback.format_exc()))
         return
     while True:
-        message = conn.recv()
+        try:
+            message = conn.recv()
+        except (EOFError, OSError):  # the parent exited without close(): nothing to report
+            env.close()
+            return
         if message[0] == "close":
             env.close()
             return
@@ -74,7 +78,18 @@ class WorkerPool:
             self.conns.append(parent)
             self.procs.append(proc)
         for i, conn in enumerate(self.conns):
-            status, payload = conn.recv()
+            try:
+                status, payload = conn.recv()
+            except EOFError:
+                self.procs[i].join(timeout=5)
+                code = self.procs[i].exitcode
+                self.close()
+                raise RuntimeError(
+                    f"simify worker {i} exited before it was ready (exit code {code}). Worker "
+                    "processes start with 'spawn' and import the main script again: a script "
+                    "that builds an env with num_workers > 1 must do so under "
+                    "`if __name__ == \"__main__\":`"
+                ) from None
             if status != "ready":
                 self.close()
                 raise RuntimeError(f"simify worker {i} failed to start:\n{payload}")
@@ -86,7 +101,12 @@ class WorkerPool:
             conn.send(("run", order[lo:hi], goals[lo:hi]))
         parts = []
         for i, conn in enumerate(self.conns):
-            status, payload = conn.recv()
+            try:
+                status, payload = conn.recv()
+            except EOFError:
+                raise RuntimeError(
+                    f"simify worker {i} died during a step (exit code {self.procs[i].exitcode})"
+                ) from None
             if status != "ok":
                 raise RuntimeError(f"simify worker {i} failed:\n{payload}")
             parts.append(payload)

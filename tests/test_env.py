@@ -390,3 +390,22 @@ def test_drop_heights_with_refilling_build_every_tower(tower):
     np.testing.assert_allclose(reward.numpy(), TOWER_HEIGHT, atol=0.004)
     np.testing.assert_allclose(info["goal_poses"].numpy()[:, 2, 2], 0.027, atol=0.002)
     env.close()
+
+
+def test_worker_processes_without_a_main_guard_fail_with_a_clear_error(tmp_path):
+    # Spawned workers import the main script again; without a __main__ guard they die while
+    # starting. The parent must say so, not fail with a bare EOFError.
+    import subprocess
+    import sys
+
+    script = tmp_path / "unguarded.py"
+    script.write_text(
+        "import gymnasium as gym\nimport simify_gym\n"
+        "gym.make('Simify-Stacking', num_envs=2, num_workers=2)\n"
+    )
+    done = subprocess.run(
+        [sys.executable, str(script)], capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode != 0
+    assert "exited before it was ready" in done.stderr
+    assert '__name__ == "__main__"' in done.stderr

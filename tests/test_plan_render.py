@@ -152,8 +152,19 @@ def test_drop_mode_takes_the_resolved_heights(env, action):
         for obj in plan["objects"]:
             i = movable.index(obj["name"])
             assert obj["goal_pose"]["p"][2] == pytest.approx(float(goals[i, 2]))
+        # A drop env replays the plan's own action (gaps, resolved under noise).
+        np.testing.assert_allclose(plan_to_action(plan, drop)[0], np.clip(action[0], -1, 1))
+        without = {k: v for k, v in plan.items() if k != "action"}
+        with pytest.raises(PlanError) as err:
+            plan_to_action(without, drop, plan_file="p.json")
+        assert err.value.field == "action"
+        other = copy.deepcopy(plan)
+        other["order"] = other["order"][::-1]
+        other["objects"] = other["objects"][::-1]
+        with pytest.raises(PlanError, match="order"):
+            plan_to_action(other, drop)
         with pytest.raises(ValueError, match="absolute"):
-            plan_to_action(plan, drop)
+            plan_to_action({**plan, "height_mode": "absolute"}, drop)
         # The absolute env replays the resolved heights.
         replayed = env.decode(plan_to_action(plan, env)).poses[0]
         np.testing.assert_allclose(replayed[:, 2], goals[:, 2], atol=1e-9)

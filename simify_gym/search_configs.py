@@ -1,0 +1,56 @@
+"""Search settings per env id: a config per task, as MuJoCo Playground keeps one per environment.
+
+``simify optimize`` takes every setting a user leaves out from :func:`search_config`, and the
+paper's experiments (``examples/ablation.py``, ``examples/scaling.py``) search each task with
+its config, so the CLI and the experiments agree.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    """How one task is searched by default.
+
+    Attributes:
+        num_envs: Population size (parallel copies), the paper's 1024.
+        generations: Generations of the search.
+        height_mode: The env's z encoding, ``"absolute"`` (the paper's) or ``"drop"`` (a gap
+            above the surface under the object, resolved at placement time).
+        validation_candidates: Final candidates re-evaluated by the validation stage.
+        validation_repeats: Noisy rollouts per validated candidate.
+        why: One line on any setting that differs from the defaults.
+    """
+
+    num_envs: int = 1024
+    generations: int = 16
+    height_mode: str = "absolute"
+    validation_candidates: int = 32
+    validation_repeats: int = 128
+    why: str = ""
+
+    def to_dict(self) -> dict:
+        """The settings as a plain dict (for JSON results)."""
+        return asdict(self)
+
+
+#: Configs of the built-in tasks; any other id (``Simify-Scene``) gets ``SearchConfig()``.
+SEARCH_CONFIGS: dict[str, SearchConfig] = {
+    "Simify-Stacking": SearchConfig(
+        height_mode="drop",
+        why=(
+            "a tower's heights depend on the order: with absolute heights an order change "
+            "leaves every z wrong, with drop gaps each object lands on whatever is below it "
+            "(79.6 vs 74.1 % task score, 3 seeds each at 1024 x 16)"
+        ),
+    ),
+    "Simify-Cantilever": SearchConfig(),
+    "Simify-Dominoes": SearchConfig(),
+}
+
+
+def search_config(env_id: str) -> SearchConfig:
+    """The search config of ``env_id`` (the defaults for an id without its own)."""
+    return SEARCH_CONFIGS.get(env_id, SearchConfig())
