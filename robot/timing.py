@@ -25,6 +25,7 @@ PANDA_JOINTS = tuple(f"panda_joint{i}" for i in range(1, PANDA_DOF + 1))
 #: little, so timing uses this fraction of the limits and checking uses the full limits.
 TIMING_MARGIN = 0.95
 _MAX_STEP = 0.02  # rad, largest joint step between densified waypoints
+_STRETCH_ROUNDS = 4  # re-stretches of a timed path on its own output samples
 
 
 def panda_asset(name: str) -> Path:
@@ -202,8 +203,18 @@ def time_path(
     ratio_v = np.max(np.abs(jnt(fine, 1)) / lim.velocity)
     ratio_a = np.max(np.abs(jnt(fine, 2)) / lim.acceleration)
     k = max(1.0, float(ratio_v), float(np.sqrt(ratio_a)))
-    times = _sample_times(float(jnt.duration) * k, dt)
-    q, qd, qdd = jnt(times / k), jnt(times / k, 1) / k, jnt(times / k, 2) / k**2
+    # The output samples fall between the fine ones, where a spike of q'' may still pass the
+    # limits a little: stretch again on the samples themselves (a few rounds at most).
+    for _ in range(_STRETCH_ROUNDS):
+        times = _sample_times(float(jnt.duration) * k, dt)
+        q, qd, qdd = jnt(times / k), jnt(times / k, 1) / k, jnt(times / k, 2) / k**2
+        worst = max(
+            float(np.max(np.abs(qd) / lim.velocity)),
+            float(np.sqrt(np.max(np.abs(qdd) / lim.acceleration))),
+        )
+        if worst <= 1.0:
+            break
+        k *= worst * (1.0 + 1e-9)
     q[0], q[-1] = path[0], path[-1]
     qd[0], qd[-1] = 0.0, 0.0
     return TimedTrajectory(times, q, qd, qdd)

@@ -20,6 +20,9 @@ REST = np.array([0.0, np.pi / 8, 0.0, -5 * np.pi / 8, 0.0, 3 * np.pi / 4, np.pi 
 # a descent towards it meets the 5 cm box at the origin on the way.
 BELOW_TABLE = np.array([0.0, 0.81225237, 0.0, -1.88068281, 0.0, 2.69293521, 0.78539805])
 BOX = 0.05
+# The rest TCP pose lowered to 8.45 cm: the open fingertips hang 2.5 cm above the box top, their
+# inner faces 1.5 cm out from its sides; 2.9 cm from the box, touching nothing.
+ABOVE_BOX = np.array([0.0, 0.55236578, 0.0, -1.96652529, 0.0, 2.51889107, 0.78539816])
 
 
 def smooth(q0, q1, duration, n=60) -> TimedTrajectory:
@@ -130,6 +133,39 @@ def test_sim_guarded_descent_stops_at_contact(sim):
     held = sim.qpos()
     sim.hold(0.5)  # holds position after the stop
     assert np.abs(sim.qpos() - held).max() < 2e-3
+
+
+@pytest.mark.parametrize("offset", [None, "default"])
+def test_sim_open_hand_near_a_resting_object_does_not_wake_it(box_scene, offset):
+    """An open hand 2.9 cm from an object: no contact pair, the object stays asleep.
+
+    With ManiSkill's 2 cm contact offset on the robot too (``None``), PhysX pairs the fingers
+    with the box 4 cm apart and wakes it: what let the Dominoes tin can, balanced on an edge of
+    its hull, roll out of the hand's way before the fingers got around it.
+    """
+    import sapien
+
+    kwargs = {} if offset == "default" else {"robot_contact_offset": offset}
+    driver = make_driver("sim", **kwargs)
+    driver.start(box_scene, REST)
+    try:
+        result = driver.execute(Segment("approach", smooth(REST, ABOVE_BOX, 1.0)))
+        assert result.status == "reached" and result.max_force < 1e-6, result.reason
+        driver.hold(0.2)
+        box = driver.env.objects["box"]._objs[0]
+        body = box.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
+        robot = {id(link._objs[0]) for link in driver.env.agent.robot.get_links()}
+        pairs = [
+            c for c in driver.env.scene.px.get_contacts()
+            if {id(b) for b in c.bodies} & robot and id(body) in {id(b) for b in c.bodies}
+        ]  # fmt: skip
+        asleep = body.is_sleeping
+        if offset is None:
+            assert pairs and not asleep  # the old behaviour: paired and woken 2.9 cm away
+        else:
+            assert not pairs and asleep
+    finally:
+        driver.close()
 
 
 # ---------------------------------------------------------------------------- dry run

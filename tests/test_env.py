@@ -97,7 +97,11 @@ def test_decode_maps_bounds_and_fixed_dofs():
         np.testing.assert_allclose(high.poses[0, :, j], task.bounds[dof][1])
     # Orientation is not free in dominoes: the can keeps lying on its side.
     can = [o.name for o in env.scene_spec.movable].index("tin_can")
-    np.testing.assert_allclose(np.abs(low.poses[0, can, 3:]), np.abs(SIDE_X), atol=1e-6)
+    initial = env.scene_spec.movable[can].initial_pose.as_array()[3:]
+    np.testing.assert_allclose(low.poses[0, can, 3:], initial, atol=1e-6)
+    w, x, y, z = initial  # the can's axis (its local z) must lie flat
+    axis_z = 1 - 2 * (x * x + y * y)
+    assert abs(axis_z) < 1e-6
     env.close()
 
 

@@ -76,6 +76,32 @@ def test_plan_and_timing_respect_limits(planner):
     assert slow.duration > 2 * fast.duration
 
 
+# A random joint path whose timing, stretched to the limits on toppra's fine grid only, broke
+# joint 5's scaled acceleration limit by 0.003 % at an output sample (between the fine ones).
+SPIKY_PATH = [
+    [-1.1572665524772459, -1.2210375582460664, 1.3836969452765722, -2.819716139138116,
+     -1.991525819072457, 2.060377554033337, 2.468806606721091],
+    [-0.6379783393623248, -0.49578290233625033, 1.2848305983778658, -2.0890547622892015,
+     -0.8717882971687398, 2.27864835387067, 1.1637307758914701],
+    [-0.6113812740541965, -0.6049069539119766, 1.4429280223139136, -2.1536733011207954,
+     -1.35884942662859, 1.7906366582448712, 1.46868195290999],
+    [-0.5799665978970895, -0.8288799869684125, 1.2169451987513702, -2.0649487599996235,
+     -0.5900093968158415, 2.360499399964373, 2.084681504709211],
+    [-0.9268928301116, -0.5277692276533033, 0.7280340596805177, -2.309645635349579,
+     -0.7099194078701849, 2.0884118925294186, 1.5238478965426132],
+    [-1.344674917858723, -0.6589107343378321, 0.8739325249619283, -2.750435612995214,
+     -1.5713542588613545, 2.396451492210235, 2.4363575667590416],
+]  # fmt: skip
+
+
+def test_timing_holds_the_limits_at_its_own_samples():
+    from robot.timing import JointLimits
+
+    limits = JointLimits.panda()
+    traj = time_path(np.array(SPIKY_PATH), limits, speed=0.5, dt=0.01)
+    assert check_trajectory(traj, limits.scaled(0.5)) == []
+
+
 def test_violations_detected():
     from robot.timing import JointLimits
 

@@ -8,6 +8,15 @@ static bodies, every other object dynamic at its initial pose. The arm runs Mani
 A trajectory is resampled to the control period and commanded sample by sample; a guarded
 segment reads the net contact force on the hand and fingers after every control step and stops,
 holding position, as soon as it passes the threshold.
+
+The Panda's collision shapes get a contact offset of :data:`ROBOT_CONTACT_OFFSET` instead of
+ManiSkill's 2 cm. PhysX creates a contact pair, and wakes a sleeping body, once two shapes come
+within the sum of their offsets: with 2 cm on the fingers and 2 cm on an object, an open hand
+coming down woke the object 4 cm before touching it, and an object resting in an unstable
+equilibrium (the built-in Dominoes tin can lies on an edge of its 32-sided hull) then rolled away
+from numerical noise before the fingers got around it. The object keeps its own offset (the same
+physics as the arrangement search), so contacts are still generated 2 cm ahead of any link, far
+more than a link moves in one physics step.
 """
 
 from __future__ import annotations
@@ -50,6 +59,8 @@ GRIPPER_LINKS = (
     "panda_rightfinger_pad",
 )
 DEFAULT_BASE_XY = (-0.615, 0.0)
+#: Contact offset of every collision shape of the robot (m); see the module docstring.
+ROBOT_CONTACT_OFFSET = 0.002
 
 
 class _ArmEnv(BaseEnv):
@@ -131,6 +142,8 @@ class SimDriver(Driver):
         snapshot_every: Record a :class:`~robot.drivers.base.Snapshot` (every link's and
             object's pose, for :mod:`robot.pictures`) this often (s of simulated time), besides
             one at the start and at the end of every segment; None: only those.
+        robot_contact_offset: PhysX contact offset of the robot's collision shapes (m); None
+            keeps ManiSkill's (``sim_config``'s ``contact_offset``, 2 cm).
     """
 
     name = "sim"
@@ -149,6 +162,7 @@ class SimDriver(Driver):
         render_backend: str = "none",
         sim_config: dict | None = None,
         snapshot_every: float | None = 0.2,
+        robot_contact_offset: float | None = ROBOT_CONTACT_OFFSET,
     ):
         if sim_freq % control_freq:
             raise ValueError(f"sim_freq {sim_freq} must be a multiple of control_freq")
@@ -165,6 +179,9 @@ class SimDriver(Driver):
         self.render_backend = render_backend
         self.sim_config = dict(sim_config or {})
         self.snapshot_every = snapshot_every
+        if robot_contact_offset is not None and robot_contact_offset <= 0:
+            raise ValueError(f"robot_contact_offset must be > 0, got {robot_contact_offset}")
+        self.robot_contact_offset = robot_contact_offset
         self._snapshots: list[Snapshot] = []
         self._links: list[Any] = []
         self.limits: JointLimits = panda_limits()
@@ -217,6 +234,10 @@ class SimDriver(Driver):
         )
         self.env.reset(seed=0)
         links = {link.name: link._objs[0] for link in self.env.agent.robot.get_links()}
+        if self.robot_contact_offset is not None:
+            for body in links.values():
+                for shape in body.collision_shapes:
+                    shape.set_contact_offset(self.robot_contact_offset)
         self._robot_bodies = {id(c) for c in links.values()}
         self._grip_bodies = {id(links[n]) for n in GRIPPER_LINKS if n in links}
         gripper_cfg = self.env.agent.controller.controllers["gripper"].config

@@ -11,9 +11,11 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import numpy as np
 import trimesh
 
 from simify_gym.builtin import shapes
+from simify_gym.geometry import quat_multiply
 
 UPRIGHT = [1.0, 0.0, 0.0, 0.0]
 TABLE = {"type": "box", "size": [1.4, 1.4, 0.05], "top_z": 0.0, "friction": 0.6, "restitution": 0.0}
@@ -24,6 +26,13 @@ def _axis_angle_quat(axis: str, angle: float) -> list[float]:
     q = [math.cos(half), 0.0, 0.0, 0.0]
     q["xyz".index(axis) + 1] = math.sin(half)
     return q
+
+
+def _can_on_its_side() -> list[float]:
+    """A cylinder along z laid along y, with one of its facets (not an edge) facing down."""
+    on_side = np.array(_axis_angle_quat("x", math.pi / 2))
+    half_facet = np.array(_axis_angle_quat("z", math.pi / shapes.SECTIONS))
+    return list(quat_multiply(on_side, half_facet))
 
 
 @dataclass
@@ -229,7 +238,9 @@ def dominoes() -> BuiltinScene:
             "movable",
             can,
             [0.50, 0.40, 0.04],
-            _axis_angle_quat("x", math.pi / 2),
+            # On its side, turned half a facet about its own axis so that it rests on a face of
+            # its 32-gon: turned by x alone it balanced on an edge and rolled away when woken.
+            [round(float(v), 6) for v in _can_on_its_side()],
             mass=0.45,
             friction=0.6,
             description="heavy tin can lying on its side",
