@@ -1,4 +1,7 @@
-"""Black-box ask/tell optimizers over ``[-1, 1]^dim`` and their registry."""
+"""Black-box ask/tell optimizers over ``[-1, 1]^dim``, their registry, the run loop and the
+evaluators it runs rollouts on (this process, or a pool of Ray actors: Ray is optional and
+imported only when used).
+"""
 
 from __future__ import annotations
 
@@ -6,8 +9,11 @@ from optim.base import Optimizer
 from optim.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from optim.cmaes import CMAES
 from optim.evaluate import evaluate, reset
+from optim.evaluators import Evaluator, LocalEvaluator, as_evaluator
 from optim.evolution import EvolutionarySearch
 from optim.random_search import RandomSearch
+from optim.ray_evaluator import GymMake, RayEvaluator, WorkerStartError
+from optim.ray_session import RayConnectionError, RayUnavailableError, init_ray, ray_session
 from optim.run import RunResult, run
 from optim.validation import ValidationResult, validate
 
@@ -51,14 +57,24 @@ __all__ = [
     "CMAES",
     "OPTIMIZERS",
     "CheckpointError",
+    "Evaluator",
     "EvolutionarySearch",
+    "GymMake",
+    "LocalEvaluator",
     "Optimizer",
     "RandomSearch",
+    "RayConnectionError",
+    "RayEvaluator",
+    "RayUnavailableError",
     "RunResult",
     "ValidationResult",
+    "WorkerStartError",
+    "as_evaluator",
     "evaluate",
+    "init_ray",
     "load_checkpoint",
     "make_optimizer",
+    "ray_session",
     "reset",
     "run",
     "save_checkpoint",

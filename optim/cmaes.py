@@ -8,7 +8,6 @@ import pickle
 from collections.abc import Iterator
 from typing import Any
 
-import cma
 import numpy as np
 
 from optim.base import Optimizer
@@ -113,6 +112,8 @@ class CMAES(Optimizer):
             "seed": self.seed + 1,
             "verbose": -9,
         }
+        import cma  # here, not at the top: importing pycma takes a second
+
         outer = np.random.get_state()
         try:
             self.es = cma.CMAEvolutionStrategy(np.zeros(self.dim), self.sigma0, opts)

@@ -81,7 +81,7 @@ def action_dim(env: Any) -> int:
     raise ValueError(f"cannot tell the action size of env {type(env).__name__}")
 
 
-def reset(env: Any, seed: int) -> Any:
+def reset(env: Any, seed: int, rollout_offset: int | None = None) -> Any:
     """Reset the env with ``seed`` (``env.reset(seed=seed)``) and return what it returns.
 
     For the arrangement envs this seeds the placement-noise stream: the same seed and the same
@@ -90,8 +90,14 @@ def reset(env: Any, seed: int) -> Any:
     Args:
         env: The env.
         seed: Non-negative integer seed.
+        rollout_offset: If given, passed as ``options={"rollout_offset": rollout_offset}``:
+            an env that honours it draws, for its ``i``-th rollout after the reset, the noise
+            of rollout ``rollout_offset + i`` of the seed's stream (envs that do not know the
+            option ignore it).
     """
-    return env.reset(seed=int(seed))
+    if rollout_offset is None:
+        return env.reset(seed=int(seed))
+    return env.reset(seed=int(seed), options={"rollout_offset": int(rollout_offset)})
 
 
 def _to_numpy(x: Any) -> np.ndarray:

@@ -13,6 +13,11 @@ Every generation ``g`` (0-based) starts with ``env.reset(seed=seed * 1_000_003 +
 noise a generation sees does not depend on what ran before it, and resuming from a checkpoint
 gives exactly the run that was not interrupted (for an optimizer whose ``state_dict`` is
 complete, as :class:`optim.base.Optimizer` requires).
+
+The rollouts go through an :class:`~optim.evaluators.Evaluator`: a plain env is wrapped in a
+:class:`~optim.evaluators.LocalEvaluator`; a :class:`~optim.ray_evaluator.RayEvaluator` runs
+them on a pool of Ray actors. The checkpoint holds no evaluator state, so a run may resume on
+another evaluator (another machine, another number of workers).
 """
 
 from __future__ import annotations
@@ -37,7 +42,7 @@ from optim.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
-from optim.evaluate import action_dim, evaluate, reset
+from optim.evaluators import Evaluator, as_evaluator
 from optim.validation import ValidationResult, validate
 
 CHECKPOINT_NAME = "checkpoint.pkl"
@@ -94,7 +99,7 @@ def generation_seed(seed: int, generation: int) -> int:
 
 
 def run(
-    env: Any,
+    env: Any | Evaluator,
     optimizer: Optimizer,
     generations: int,
     out_dir: str | Path,
@@ -117,7 +122,9 @@ def run(
     generation is returned as is.
 
     Args:
-        env: A batched env (see :mod:`optim.evaluate`) whose action size is ``optimizer.dim``.
+        env: A batched env (see :mod:`optim.evaluate`) or an
+            :class:`~optim.evaluators.Evaluator`, whose action size is ``optimizer.dim``. The
+            caller keeps owning it (``run`` closes neither).
         optimizer: A fresh optimizer, or (with ``resume``) one built with the same arguments
             as the one of the checkpoint.
         generations: Total number of generations of the run (counting resumed ones), ``>= 1``.
@@ -128,7 +135,8 @@ def run(
         validate_results: Validate the pool (else "NoVal": best single rollout).
         resume: Continue from ``out_dir/checkpoint.pkl``: restore the optimizer, history and
             pool and run the generations still missing; a finished run only re-validates.
-        progress: Show a tqdm progress bar.
+        progress: Show a tqdm progress bar (with the evaluator's fields: on Ray, the workers
+            alive and the rollouts/s of each).
 
     Returns:
         The :class:`RunResult`.
@@ -154,7 +162,8 @@ def run(
     generations = int(generations)
     validation_candidates = int(validation_candidates)
     seed = int(seed)
-    dim = action_dim(env)
+    evaluator = as_evaluator(env)
+    dim = evaluator.dim
     if optimizer.dim != dim:
         raise ValueError(f"optimizer has dim {optimizer.dim} but the env's actions have {dim}")
 
@@ -196,9 +205,9 @@ def run(
     try:
         for g in range(done, generations):
             start = time.perf_counter()
-            reset(env, generation_seed(seed, g))
+            evaluator.reset(generation_seed(seed, g))
             population = np.asarray(optimizer.ask(), dtype=np.float64)
-            rewards = evaluate(env, population)
+            rewards = evaluator.evaluate(population)
             optimizer.tell(population, rewards)
             seconds = time.perf_counter() - start
 
@@ -223,6 +232,7 @@ def run(
                 best=f"{row['best_reward']:.4g}",
                 mean=f"{row['gen_mean']:.4g}",
                 rps=f"{row['rollouts_per_s']:.3g}",
+                **evaluator.progress(),
                 refresh=False,
             )
     finally:
@@ -232,7 +242,7 @@ def run(
     validation = None
     validation_rollouts = 0
     if validate_results:
-        validation = validate(env, pool_x, int(validation_repeats), seed)
+        validation = validate(evaluator, pool_x, int(validation_repeats), seed)
         best_action = validation.action
         best_reward, reward_std = validation.best_mean, validation.best_std
         validation_rollouts = validation.rewards.size
@@ -250,6 +260,7 @@ def run(
         "generations": len(history),
         "seed": seed,
         "resumed_from_generation": resumed_from,
+        "evaluator": evaluator.describe(),
         "best_action": [float(v) for v in best_action],
         "expected_reward": {
             "mean": best_reward,

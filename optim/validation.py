@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from optim.evaluate import evaluate, reset
+from optim.evaluators import Evaluator, as_evaluator
 
 #: Mixed into the validation seed so its noise never repeats a search generation's noise.
 _VALIDATION_TAG = 0x56414C49  # "VALI"
@@ -76,20 +76,22 @@ class ValidationResult:
         }
 
 
-def validate(env: Any, candidates: np.ndarray, repeats: int, seed: int) -> ValidationResult:
+def validate(
+    env: Any | Evaluator, candidates: np.ndarray, repeats: int, seed: int
+) -> ValidationResult:
     """Roll every candidate out ``repeats`` times and choose the highest mean reward.
 
     The env is first reset with :func:`validation_seed` ``(seed)``, so a validation is
     reproducible and its noise differs from that of the search generations. The
-    ``K * repeats`` rollouts go through :func:`optim.evaluate.evaluate` in one population
-    (repeat ``r`` of all candidates, then repeat ``r + 1``, ...).
+    ``K * repeats`` rollouts go through the evaluator in one population (repeat ``r`` of all
+    candidates, then repeat ``r + 1``, ...).
 
     A NaN rollout (the simulation blew up) counts as the worst: it is scored as the lowest
     finite reward of the whole validation (``-inf`` if no rollout is finite), so a candidate
     that sometimes fails is penalised but still compared on its other rollouts.
 
     Args:
-        env: A batched env.
+        env: A batched env or an :class:`~optim.evaluators.Evaluator`.
         candidates: ``(K, dim)`` actions.
         repeats: Rollouts per candidate, ``>= 1``.
         seed: Seed the validation's env seed is derived from.
@@ -107,8 +109,9 @@ def validate(env: Any, candidates: np.ndarray, repeats: int, seed: int) -> Valid
     if candidates.ndim != 2 or candidates.shape[0] == 0:
         raise ValueError(f"candidates must have shape (K >= 1, dim), got {candidates.shape}")
     k = candidates.shape[0]
-    reset(env, validation_seed(seed))
-    flat = evaluate(env, np.tile(candidates, (repeats, 1)))
+    evaluator = as_evaluator(env)
+    evaluator.reset(validation_seed(seed))
+    flat = evaluator.evaluate(np.tile(candidates, (repeats, 1)))
     rewards = flat.reshape(repeats, k).T.copy()
     nan = np.isnan(rewards)
     finite = rewards[np.isfinite(rewards)]

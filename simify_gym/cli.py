@@ -78,7 +78,7 @@ def cmd_random(args) -> int:
         args.scene,
         num_envs=args.num_envs,
         sim_backend=args.sim_backend,
-        num_workers=args.workers,
+        num_workers=args.processes,
     )
     env.reset(seed=args.seed)
     rng = np.random.default_rng(args.seed)
@@ -129,7 +129,7 @@ def build_parser() -> argparse.ArgumentParser:
     rand.add_argument("--scene", default=None, help="scene directory (Simify-Scene only)")
     rand.add_argument("--rollouts", type=int, default=256)
     rand.add_argument("--num-envs", type=int, default=64)
-    rand.add_argument("--workers", type=int, default=1, help="CPU processes (one per core)")
+    rand.add_argument("--processes", type=int, default=1, help="CPU processes (one per core)")
     rand.add_argument("--sim-backend", default="auto", choices=["auto", "cpu", "gpu"])
     rand.add_argument("--seed", type=int, default=0)
     rand.add_argument("--out", default=None, help="write a JSON summary here")

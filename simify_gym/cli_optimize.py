@@ -1,7 +1,15 @@
-"""``simify optimize`` and ``simify evaluate``: search an arrangement, write and score a plan."""
+"""``simify optimize`` and ``simify evaluate``: search an arrangement, write and score a plan.
+
+``optimize --workers W`` evaluates the populations on W Ray actors (``optim.RayEvaluator``),
+each owning a single-process env with ``ceil(num_envs / W)`` copies: on a local Ray instance
+started for the run, or with ``--ray-address`` on a running cluster. Without it the env runs in
+this process, its copies spread over ``--processes`` processes.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import json
 import os
 import sys
@@ -12,26 +20,47 @@ import numpy as np
 
 from simify_gym.files import atomic_write_text
 
-DEFAULT_NUM_ENVS = 1024
-DEFAULT_GENERATIONS = 16
-
 
 def add_commands(sub) -> None:
     """Register the two sub-commands on an argparse sub-parser collection."""
     opt = sub.add_parser("optimize", help="search the best arrangement and write a plan")
     opt.add_argument("env_id")
     opt.add_argument("--scene", default=None, help="scene directory (Simify-Scene only)")
-    opt.add_argument("--num-envs", type=int, default=DEFAULT_NUM_ENVS, help="population size")
-    opt.add_argument("--generations", type=int, default=DEFAULT_GENERATIONS)
+    # Left out, these come from the env id's search config (simify_gym.search_configs).
+    opt.add_argument("--num-envs", type=int, default=None, help="population size (1024)")
+    opt.add_argument("--generations", type=int, default=None, help="(16)")
     opt.add_argument("--optimizer", default="evo", help="evo, random or cma")
     opt.add_argument("--no-validation", action="store_true", help="skip the validation stage")
-    opt.add_argument("--validation-candidates", type=int, default=32)
-    opt.add_argument("--validation-repeats", type=int, default=128)
+    opt.add_argument("--validation-candidates", type=int, default=None, help="(32)")
+    opt.add_argument("--validation-repeats", type=int, default=None, help="(128)")
     opt.add_argument("--seed", type=int, default=0)
     opt.add_argument("--out", default=None, help="results folder (default results/ENV_ID)")
     opt.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
-    opt.add_argument("--workers", type=int, default=None, help="CPU processes (default: cores)")
-    opt.add_argument("--height-mode", default="absolute", choices=["absolute", "drop"])
+    opt.add_argument(
+        "--processes",
+        type=int,
+        default=None,
+        help="CPU processes of the env's copies (default: cores; 1 per Ray worker with --workers)",
+    )
+    opt.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="evaluate on W Ray workers, each an env with its share of --num-envs copies",
+    )
+    opt.add_argument(
+        "--ray-address",
+        default=None,
+        metavar="ADDR",
+        help="join the Ray cluster at ADDR (HOST:PORT, ray://HOST:PORT or auto) instead of"
+        " starting a local one; --workers defaults to its CPUs",
+    )
+    opt.add_argument(
+        "--height-mode",
+        default=None,
+        choices=["absolute", "drop"],
+        help="z as a height or as a drop gap (default: the task's config; drop for Stacking)",
+    )
     opt.add_argument("--sim-backend", default="auto", choices=["auto", "cpu", "gpu"])
     opt.add_argument("--quiet", action="store_true", help="no progress bar")
     opt.set_defaults(func=cmd_optimize)
@@ -41,32 +70,94 @@ def add_commands(sub) -> None:
     ev.add_argument("--repeats", type=int, default=2048)
     ev.add_argument("--scene", default=None, help="scene directory, if not the plan's own")
     ev.add_argument("--num-envs", type=int, default=512)
-    ev.add_argument("--workers", type=int, default=None)
+    ev.add_argument("--processes", type=int, default=None, help="CPU processes (default: cores)")
     ev.add_argument("--seed", type=int, default=12345)
     ev.add_argument("--sim-backend", default="auto", choices=["auto", "cpu", "gpu"])
     ev.add_argument("--out", default=None, help="write the scores as JSON here")
     ev.set_defaults(func=cmd_evaluate)
 
 
-def _workers(requested: int | None, backend: str) -> int:
+def _processes(requested: int | None, backend: str, default: int | None = None) -> int:
     if backend == "gpu":
         return 1
-    return max(1, requested if requested is not None else (os.cpu_count() or 1))
+    if requested is None:
+        requested = default if default is not None else (os.cpu_count() or 1)
+    return max(1, requested)
+
+
+@contextlib.contextmanager
+def _evaluator(args, env):
+    """The env itself, or (``--workers`` / ``--ray-address``) a Ray evaluator for the run."""
+    if args.workers is None and args.ray_address is None:
+        yield env
+        return
+    from optim.ray_evaluator import RayEvaluator
+    from optim.ray_session import cluster_cpus
+    from simify_gym.cli import make_env
+
+    workers = args.workers if args.workers is not None else cluster_cpus()
+    if workers < 1:
+        raise SystemExit(
+            f"simify: the Ray cluster at {args.ray_address} offers no CPUs; pass --workers W"
+        )
+    factory = functools.partial(
+        make_env,
+        args.env_id,
+        args.scene,
+        num_envs=-(-args.num_envs // workers),
+        sim_backend=args.sim_backend,
+        num_workers=_processes(args.processes, args.sim_backend, default=1),
+        height_mode=args.height_mode,
+    )
+    evaluator = RayEvaluator(factory, workers, num_cpus_per_worker=1)
+    try:
+        yield evaluator
+    finally:
+        evaluator.close()
+
+
+@contextlib.contextmanager
+def _ray_session(args):
+    """A Ray session for the run where it asks for Ray (none otherwise)."""
+    if args.workers is None and args.ray_address is None:
+        yield
+        return
+    from optim.ray_session import ray_session
+
+    cpus = max(args.workers or 1, os.cpu_count() or 1)
+    with ray_session(args.ray_address, num_cpus=cpus):
+        yield
 
 
 def cmd_optimize(args) -> int:
     """Run the search, validate, and write plan.json, history, plots and a picture."""
     import optim
+    from optim.ray_evaluator import WorkerStartError
+    from optim.ray_session import RayConnectionError, RayUnavailableError
     from simify_gym.cli import make_env
-    from simify_gym.plan import make_plan, write_plan
-    from simify_gym.render import render_arrangement
+    from simify_gym.search_configs import search_config
 
+    config = search_config(args.env_id)
+    for key in (
+        "num_envs",
+        "generations",
+        "height_mode",
+        "validation_candidates",
+        "validation_repeats",
+    ):
+        if getattr(args, key) is None:
+            setattr(args, key, getattr(config, key))
+    if args.validation_candidates < 1 or args.validation_repeats < 1:
+        raise SystemExit("simify: --validation-candidates and --validation-repeats must be >= 1")
     if args.num_envs < 2 or args.generations < 1:
         raise SystemExit("simify: --num-envs must be >= 2 and --generations >= 1")
     if args.optimizer not in optim.OPTIMIZERS:
         raise SystemExit(
             f"simify: unknown optimizer {args.optimizer!r}; valid: {', '.join(optim.OPTIMIZERS)}"
         )
+    if args.workers is not None and args.workers < 1:
+        raise SystemExit("simify: --workers must be >= 1")
+    on_ray = args.workers is not None or args.ray_address is not None
     out = Path(args.out or Path("results") / args.env_id)
     if args.resume:
         try:  # fail before building anything when there is nothing to resume
@@ -75,93 +166,106 @@ def cmd_optimize(args) -> int:
             print(f"simify: cannot resume: {exc}", file=sys.stderr)
             return 2
     start = time.perf_counter()
-    env = make_env(
-        args.env_id,
-        args.scene,
-        num_envs=args.num_envs,
-        sim_backend=args.sim_backend,
-        num_workers=_workers(args.workers, args.sim_backend),
-        height_mode=args.height_mode,
+    try:
+        with contextlib.ExitStack() as stack:
+            stack.enter_context(_ray_session(args))  # first: a bad address fails in seconds
+            # With Ray the workers own the big envs; this one decodes and renders the result.
+            env = make_env(
+                args.env_id,
+                args.scene,
+                num_envs=1 if on_ray else args.num_envs,
+                sim_backend=args.sim_backend,
+                num_workers=1 if on_ray else _processes(args.processes, args.sim_backend),
+                height_mode=args.height_mode,
+            )
+            stack.callback(env.close)
+            evaluator = stack.enter_context(_evaluator(args, env))
+            return _optimize(args, env, evaluator, out, start)
+    except (RayUnavailableError, RayConnectionError, WorkerStartError) as exc:
+        print(f"simify: {exc}", file=sys.stderr)
+        return 2
+
+
+def _optimize(args, env, evaluator, out: Path, start: float) -> int:
+    """The search on ``evaluator``, then the plan and pictures from ``env``."""
+    import optim
+    from simify_gym.plan import make_plan, write_plan
+    from simify_gym.render import render_arrangement
+
+    params = {"generations": args.generations} if args.optimizer == "evo" else {}
+    optimizer = optim.make_optimizer(
+        args.optimizer,
+        dim=env.codec.dim,
+        popsize=args.num_envs,
+        seed=args.seed,
+        key_indices=env.order_key_indices,
+        **params,
     )
     try:
-        params = {"generations": args.generations} if args.optimizer == "evo" else {}
-        optimizer = optim.make_optimizer(
-            args.optimizer,
-            dim=env.codec.dim,
-            popsize=args.num_envs,
+        result = optim.run(
+            evaluator,
+            optimizer,
+            args.generations,
+            out,
             seed=args.seed,
-            key_indices=env.order_key_indices,
-            **params,
+            validation_candidates=args.validation_candidates,
+            validation_repeats=args.validation_repeats,
+            validate_results=not args.no_validation,
+            resume=args.resume,
+            progress=not args.quiet,
         )
-        try:
-            result = optim.run(
-                env,
-                optimizer,
-                args.generations,
-                out,
-                seed=args.seed,
-                validation_candidates=args.validation_candidates,
-                validation_repeats=args.validation_repeats,
-                validate_results=not args.no_validation,
-                resume=args.resume,
-                progress=not args.quiet,
-            )
-        except (optim.CheckpointError, ValueError) as exc:
-            if not args.resume:
-                raise
-            # A checkpoint of another run (seed, optimizer, population) is refused, not mixed in.
-            print(f"simify: cannot resume: {exc}", file=sys.stderr)
-            return 2
-        # One noise-free rollout of the winner: the settled picture and the resolved goals.
-        noise = env.placement_noise, env.rotation_noise
-        env.placement_noise = env.rotation_noise = 0.0
-        env.reset(seed=args.seed)
-        _, _, _, _, info = env.step(np.repeat(result.best_action[None], env.num_envs, axis=0))
-        env.placement_noise, env.rotation_noise = noise
-        if result.validation is not None:
-            per_rollout = env.task.score(
-                np.asarray(result.validation.rewards)[result.validation.index]
-            )
-        else:
-            per_rollout = env.task.score(np.array([result.best_reward]))
-        plan = make_plan(
-            env,
-            result.best_action,
-            env_id=args.env_id,
-            scene_path=args.scene,
-            reward_mean=result.best_reward,
-            # Without validation the expectation rests on the one rollout that scored best.
-            reward_std=0.0 if result.validation is None else result.reward_std,
-            task_score_mean=float(per_rollout.mean()),
-            task_score_std=float(per_rollout.std()),
-            rollouts=len(per_rollout),
-            optimizer={
-                "name": args.optimizer,
-                "settings": optimizer.settings(),
-                "generations": args.generations,
-                "popsize": args.num_envs,
-                "rollouts": int(result.rollouts),
-            },
-            validation=None
-            if args.no_validation
-            else {"candidates": args.validation_candidates, "repeats": args.validation_repeats},
-            seed=args.seed,
-            timings=_timings(out, start),
-            goal_poses=info["goal_poses"].numpy()[0],
-        )
-        write_plan(out / "plan.json", plan)
-        fell = info["fell"].numpy()[0]
-        gone = [o.name for o, f in zip(env.scene_spec.dynamic, fell) if f]
-        render_arrangement(
-            env.scene_spec,
-            info["final_poses"].numpy()[0],
-            out / "arrangement.png",
-            title=f"{args.env_id}: best arrangement after settling"
-            + (f"\n(fell off the table: {', '.join(gone)})" if gone else ""),
-            hidden=fell,
-        )
-    finally:
-        env.close()
+    except (optim.CheckpointError, ValueError) as exc:
+        if not args.resume:
+            raise
+        # A checkpoint of another run (seed, optimizer, population) is refused, not mixed in.
+        print(f"simify: cannot resume: {exc}", file=sys.stderr)
+        return 2
+    # One noise-free rollout of the winner: the settled picture and the resolved goals.
+    noise = env.placement_noise, env.rotation_noise
+    env.placement_noise = env.rotation_noise = 0.0
+    env.reset(seed=args.seed)
+    _, _, _, _, info = env.step(np.repeat(result.best_action[None], env.num_envs, axis=0))
+    env.placement_noise, env.rotation_noise = noise
+    if result.validation is not None:
+        per_rollout = env.task.score(np.asarray(result.validation.rewards)[result.validation.index])
+    else:
+        per_rollout = env.task.score(np.array([result.best_reward]))
+    plan = make_plan(
+        env,
+        result.best_action,
+        env_id=args.env_id,
+        scene_path=args.scene,
+        reward_mean=result.best_reward,
+        # Without validation the expectation rests on the one rollout that scored best.
+        reward_std=0.0 if result.validation is None else result.reward_std,
+        task_score_mean=float(per_rollout.mean()),
+        task_score_std=float(per_rollout.std()),
+        rollouts=len(per_rollout),
+        optimizer={
+            "name": args.optimizer,
+            "settings": optimizer.settings(),
+            "generations": args.generations,
+            "popsize": args.num_envs,
+            "rollouts": int(result.rollouts),
+        },
+        validation=None
+        if args.no_validation
+        else {"candidates": args.validation_candidates, "repeats": args.validation_repeats},
+        seed=args.seed,
+        timings=_timings(out, start),
+        goal_poses=info["goal_poses"].numpy()[0],
+    )
+    write_plan(out / "plan.json", plan)
+    fell = info["fell"].numpy()[0]
+    gone = [o.name for o, f in zip(env.scene_spec.dynamic, fell) if f]
+    render_arrangement(
+        env.scene_spec,
+        info["final_poses"].numpy()[0],
+        out / "arrangement.png",
+        title=f"{args.env_id}: best arrangement after settling"
+        + (f"\n(fell off the table: {', '.join(gone)})" if gone else ""),
+        hidden=fell,
+    )
     print(
         f"{args.env_id}: expected task score {plan['expected']['task_score_mean']:.1f} %"
         f" (reward {result.best_reward:.4f} ± {plan['expected']['reward_std']:.4f}) after"
@@ -203,9 +307,11 @@ def cmd_evaluate(args) -> int:
         scene,
         num_envs=min(args.num_envs, args.repeats),
         sim_backend=args.sim_backend,
-        num_workers=_workers(args.workers, args.sim_backend),
-        # A plan holds absolute goal poses (drop heights already resolved): replay them as such.
-        height_mode="absolute",
+        num_workers=_processes(args.processes, args.sim_backend),
+        # A drop plan replays its own action, its heights resolved under noise as in the
+        # search (a robot's force-guarded descent does the same); any other plan replays its
+        # absolute goal poses.
+        height_mode="drop" if plan["height_mode"] == "drop" and "action" in plan else "absolute",
     )
     try:
         check_plan_scene(plan, env.scene_spec, args.plan)
@@ -228,6 +334,7 @@ def cmd_evaluate(args) -> int:
         "reward_mean": float(np.nanmean(rewards)),
         "reward_std": float(np.nanstd(rewards)),
         "expected_task_score": plan["expected"]["task_score_mean"],
+        "height_mode": env.height_mode,
         "seconds": round(seconds, 2),
     }
     print(

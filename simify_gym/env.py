@@ -5,6 +5,14 @@ the initial scene, places the movable objects one by one in the decoded order at
 poses plus seeded Gaussian placement noise, lets the scene settle after each placement and
 returns the task reward. Outputs follow ManiSkill: batched torch tensors on ``env.device``
 (wrap with ``mani_skill.utils.wrappers.CPUGymWrapper`` for unbatched numpy at ``num_envs=1``).
+
+Placement noise is drawn per *rollout*, not per batch: rollout ``k`` after ``reset(seed)``
+(counted over all steps since the reset, starting at the ``rollout_offset`` reset option, 0
+by default) gets the noise at position ``k`` of a counter-based stream keyed by the seed (see
+:func:`rollout_normals`). So the noise of a rollout depends on the seed and its index only,
+never on ``num_envs`` or on how a population was split: one env with 1024 copies, or two
+envs reset with offsets 0 and 512 (two Ray workers, say), draw the same noise for the same
+rollouts.
 """
 
 from __future__ import annotations
@@ -18,6 +26,7 @@ import numpy as np
 import torch
 from gymnasium.utils import seeding
 from mani_skill.envs.sapien_env import BaseEnv
+from scipy.special import ndtri
 
 from simify_gym.codec import Arrangement, ArrangementCodec
 from simify_gym.geometry import quat_multiply, small_rotation_quat
@@ -31,6 +40,32 @@ from simify_gym.tasks import make_task
 
 BACKENDS = ("auto", "cpu", "gpu")
 DEFAULT_SEED = 2022  # ManiSkill seeds a new env with 2022 too
+_NOISE_TAG = 0x4E4F4953  # "NOIS": mixed into the key of the noise stream
+
+
+def rollout_normals(seed: int, first: int, count: int, size: int) -> np.ndarray:
+    """Standard normals of rollouts ``first .. first + count - 1`` of the stream of ``seed``.
+
+    Rollout ``k`` owns the uniforms at counter positions ``k * ceil(size / 4)`` onwards of a
+    Philox generator keyed by ``seed`` (one 64-bit output per uniform, four per counter
+    step), turned into normals by the inverse normal CDF (one uniform per normal). Any
+    rollout's normals can thus be drawn without the others, in one vectorised call.
+
+    Args:
+        seed: Non-negative seed of the stream.
+        first: Index of the first rollout.
+        count: Number of rollouts.
+        size: Normals per rollout.
+
+    Returns:
+        ``(count, size)`` float64 standard normals.
+    """
+    key = np.random.SeedSequence([int(seed), _NOISE_TAG]).generate_state(2, np.uint64)
+    blocks = -(-int(size) // 4)  # counter steps per rollout
+    bits = np.random.Philox(key=key)
+    bits.advance(int(first) * blocks)
+    raw = bits.random_raw(int(count) * blocks * 4).reshape(int(count), blocks * 4)[:, :size]
+    return ndtri(((raw >> np.uint64(11)).astype(np.float64) + 0.5) * 2.0**-53)
 
 
 def resolve_backend(sim_backend: str) -> str:
@@ -141,7 +176,7 @@ class ArrangementEnv(BaseEnv):
             if obj.role != "movable":
                 self._initial[i] = obj.initial_pose.as_array()
         self._noise_seed = DEFAULT_SEED
-        self._episode = 0
+        self._rollout = 0  # index, in the noise stream, of the next step's first rollout
         self._bodies = None
         self._pool = None
         self._ready = False
@@ -234,6 +269,9 @@ class ArrangementEnv(BaseEnv):
 
         Every ``step`` restarts from the initial scene anyway; reset only seeds the placement
         noise: the same seed gives the same rewards for the same actions on one CPU process.
+        ``options={"rollout_offset": k}`` starts the stream at rollout ``k`` instead of 0 (see
+        the module docstring), so that an env evaluating the part of a population that starts
+        at row ``k`` draws the noise the whole population's env would draw for those rows.
         """
         if not self._ready:  # BaseEnv.__init__ builds the scene through its own reset
             return super().reset(seed=seed, options=options)
@@ -241,10 +279,13 @@ class ArrangementEnv(BaseEnv):
             raise ValueError("ArrangementEnv does not reconfigure: make a new env for a new scene")
         if isinstance(seed, (list, tuple, np.ndarray)):
             seed = int(seed[0])
+        offset = (options or {}).get("rollout_offset", 0)
+        if int(offset) != offset or offset < 0:
+            raise ValueError(f"rollout_offset must be a non-negative integer, got {offset!r}")
         if seed is not None:
             self._np_random, self._np_random_seed = seeding.np_random(int(seed))
             self._noise_seed = int(seed)
-        self._episode = 0
+        self._rollout = int(offset)
         return self.get_obs(), {"reconfigure": False}
 
     def step(self, action):
@@ -270,7 +311,7 @@ class ArrangementEnv(BaseEnv):
         checked = self.codec.check(action, self.num_envs)
         arrangement = self.codec.decode(checked)
         goals = self.noisy_goals(arrangement, self._draw_noise())
-        self._episode += 1
+        self._rollout += self.num_envs
         result = self.run_arrangements(arrangement.order, goals)
         device = self.device
 
@@ -318,16 +359,14 @@ class ArrangementEnv(BaseEnv):
         return poses
 
     def _draw_noise(self) -> np.ndarray:
-        # One stream per (seed, episode): the same seed replays the same noise.
-        rng = np.random.default_rng([self._noise_seed, self._episode])
-        shape = (self.num_envs, self._num_movable, 3)
-        return np.concatenate(
-            [
-                rng.normal(0.0, 1.0, shape) * self.placement_noise,
-                rng.normal(0.0, 1.0, shape) * self.rotation_noise,
-            ],
-            axis=-1,
-        )
+        # Per rollout, keyed by (seed, rollout index): the same seed replays the same noise,
+        # whatever num_envs or split (see the module docstring).
+        m = self._num_movable
+        z = rollout_normals(self._noise_seed, self._rollout, self.num_envs, m * 6)
+        z = z.reshape(self.num_envs, m, 6)
+        z[..., :3] *= self.placement_noise
+        z[..., 3:] *= self.rotation_noise
+        return z
 
     def run_arrangements(self, order: np.ndarray, goals: np.ndarray) -> EpisodeResult:
         """Place-then-settle given orders ``(N, M)`` and final goal poses ``(N, M, 7)``."""

@@ -62,7 +62,7 @@ def test_console_script_is_installed():
 def test_optimize_then_evaluate_end_to_end(tmp_path, capsys):
     out = tmp_path / "run"
     args = ["optimize", "Simify-Cantilever", "--num-envs", "8", "--generations", "2"]
-    args += ["--validation-candidates", "2", "--validation-repeats", "4", "--workers", "1"]
+    args += ["--validation-candidates", "2", "--validation-repeats", "4", "--processes", "1"]
     args += ["--out", str(out), "--quiet"]
     assert main(args) == 0
     for name in ("plan.json", "history.csv", "rewards.png", "arrangement.png", "checkpoint.pkl"):
@@ -72,15 +72,33 @@ def test_optimize_then_evaluate_end_to_end(tmp_path, capsys):
     assert len(plan["objects"]) == 2
     result = tmp_path / "eval.json"
     evaluate = ["evaluate", str(out / "plan.json"), "--repeats", "16", "--num-envs", "8"]
-    assert main([*evaluate, "--workers", "1", "--out", str(result)]) == 0
+    assert main([*evaluate, "--processes", "1", "--out", str(result)]) == 0
     summary = json.loads(result.read_text())
     assert summary["repeats"] == 16 and 0 <= summary["task_score_mean"] <= 100
     # Resume a finished run: it re-validates and writes the plan again.
     assert main([*args, "--resume"]) == 0
 
 
+def test_optimize_takes_the_task_config_and_evaluate_replays_a_drop_plan(tmp_path):
+    # Stacking's search config searches drop gaps; flags given on the command line win.
+    out = tmp_path / "stack"
+    args = ["optimize", "Simify-Stacking", "--num-envs", "4", "--generations", "1"]
+    args += ["--validation-candidates", "2", "--validation-repeats", "2", "--processes", "1"]
+    assert main([*args, "--out", str(out), "--quiet"]) == 0
+    plan = json.loads((out / "plan.json").read_text())
+    assert plan["height_mode"] == "drop" and len(plan["action"]) == 12
+    assert plan["optimizer"]["popsize"] == 4 and plan["validation"]["repeats"] == 2
+    result = tmp_path / "eval.json"
+    evaluate = ["evaluate", str(out / "plan.json"), "--repeats", "4", "--num-envs", "4"]
+    assert main([*evaluate, "--processes", "1", "--out", str(result)]) == 0
+    assert json.loads(result.read_text())["height_mode"] == "drop"
+    absolute = tmp_path / "abs"
+    assert main([*args, "--height-mode", "absolute", "--out", str(absolute), "--quiet"]) == 0
+    assert json.loads((absolute / "plan.json").read_text())["height_mode"] == "absolute"
+
+
 def test_optimize_rejects_bad_budgets_and_optimizers(tmp_path):
-    base = ["optimize", "Simify-Cantilever", "--out", str(tmp_path / "x"), "--workers", "1"]
+    base = ["optimize", "Simify-Cantilever", "--out", str(tmp_path / "x"), "--processes", "1"]
     with pytest.raises(SystemExit, match="valid: evo, random, cma"):
         main([*base, "--optimizer", "nelder-mead"])
     with pytest.raises(SystemExit, match="--generations >= 1"):
@@ -97,7 +115,7 @@ def test_evaluate_refuses_a_plan_for_another_scene(tmp_path, capsys):
         "--generations",
         "1",
         "--no-validation",
-        "--workers",
+        "--processes",
         "1",
         "--out",
         str(out),
@@ -107,7 +125,7 @@ def test_evaluate_refuses_a_plan_for_another_scene(tmp_path, capsys):
     data = json.loads((scene / "scene.json").read_text())
     data["objects"][1]["friction"] = 0.9  # the scene changed after planning
     (scene / "scene.json").write_text(json.dumps(data))
-    assert main(["evaluate", str(out / "plan.json"), "--repeats", "4", "--workers", "1"]) == 2
+    assert main(["evaluate", str(out / "plan.json"), "--repeats", "4", "--processes", "1"]) == 2
     assert "refusing" in capsys.readouterr().err
 
 
@@ -121,7 +139,7 @@ def test_evaluate_reports_a_broken_plan(tmp_path, capsys):
 def test_resume_without_or_with_a_broken_checkpoint_fails_clearly(tmp_path, capsys):
     out = tmp_path / "run"
     args = ["optimize", "Simify-Cantilever", "--num-envs", "4", "--generations", "1"]
-    args += ["--workers", "1", "--out", str(out), "--quiet", "--resume"]
+    args += ["--processes", "1", "--out", str(out), "--quiet", "--resume"]
     assert main(args) == 2
     assert "checkpoint.pkl: file does not exist" in capsys.readouterr().err
     out.mkdir()
