@@ -112,15 +112,9 @@ def main() -> None:
     if args.dry_run:
         driver = make_driver("dry-run", path=args.out / "trajectories.json", pose_source=estimate)
     else:
-        from robot.drivers.franka import planner_checks
-        from robot.motion import Planner
-
-        driver = make_driver(
-            "franka",
-            host=args.host,
-            **planner_checks(Planner(base)),
-            pose_estimator=estimate,
-        )
+        # The executor hands the driver its planner, whose world holds the table and the
+        # other objects: every command is checked against it before it is sent.
+        driver = make_driver("franka", host=args.host, pose_estimator=estimate)
     report = Executor(scene, driver, base, ExecuteConfig(speed=args.speed)).run(plan)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "execution.json").write_text(json.dumps(report.to_dict(), indent=2) + "\n")

@@ -10,9 +10,9 @@ score in %), in each task's search config (:mod:`simify_gym.search_configs`):
   the tape, the glass bottle upright on the box (0.39 m of the 0.44 m score range). The full
   0.44 m (bottle, box on its end balanced on the bottle's 2.6 cm neck, tape on its rim on top)
   stands without noise but almost never with it.
-* Cantilever, "box 2 cm behind the edge": the baking-paper box along +y on the support, its
-  centre ``margin`` behind the support's edge, the smoothie bottle upright at the back. Reach
-  is ``half length - margin``; a smaller margin reaches farther but tips more often.
+* Cantilever, "box 2 cm behind the edge": the smoothie bottle upright at the back of the
+  support, then the baking-paper box along +y, its centre ``margin`` behind the support's edge.
+  Reach is ``half length - margin``; a smaller margin reaches farther but tips more often.
 
 Results go to ``--out`` (JSON).
 """
@@ -37,13 +37,17 @@ def _unit(value: float, low: float, high: float) -> float:
     return 2.0 * (value - low) / (high - low) - 1.0
 
 
+def _gap_gene(env, gap: float) -> float:
+    """The z gene of a drop gap of ``gap`` metres (both tasks search drop gaps)."""
+    if env.height_mode != "drop":
+        raise ValueError("the references are written for their configs' drop mode")
+    z = env.codec.free_dofs.index("z")
+    return _unit(gap, float(env.codec.low[z]), float(env.codec.high[z]))
+
+
 def stacking_tower(env) -> dict[str, np.ndarray]:
     """Tape flat, box on its end, bottle upright (drop gaps of 2 mm)."""
-    if env.height_mode != "drop":
-        raise ValueError("the Stacking reference is written for its config's drop mode")
-    z = env.codec.free_dofs.index("z")
-    low, high = float(env.codec.low[z]), float(env.codec.high[z])
-    gap = _unit(0.002, low, high)
+    gap = _gap_gene(env, 0.002)
     genes = {  # per object: order key, gap, roll, pitch (scaled by pi and pi/2)
         "camera_box": [0.0, gap, 0.0, 1.0],
         "glass_bottle": [0.5, gap, 0.0, 0.0],
@@ -54,24 +58,16 @@ def stacking_tower(env) -> dict[str, np.ndarray]:
 
 def cantilever_reach(env) -> dict[str, np.ndarray]:
     """The box along +y on the support, its centre 1.5, 2 or 2.5 cm behind the edge."""
-    bounds = env.scene_spec.task.bounds
+    y_low, y_high = env.scene_spec.task.bounds["y"]
     edge = 0.15  # the support box is 30 cm wide, centred at y = 0 (builtin/layouts.py)
-    top = 0.20 + 0.045 / 2 + 0.005  # support top, half the box's height, a 5 mm gap
+    gap = _gap_gene(env, 0.005)
     out = {}
     for margin in (0.015, 0.02, 0.025):
-        genes = {  # per object: order key, y, z, yaw / pi
-            "baking_paper_box": [
-                -0.5,
-                _unit(edge - margin, *bounds["y"]),
-                _unit(top, *bounds["z"]),
-                0.5,
-            ],
-            "smoothie_bottle": [
-                0.5,
-                _unit(-0.08, *bounds["y"]),
-                _unit(0.305, *bounds["z"]),
-                0.0,
-            ],
+        genes = {  # per object: order key, y, gap, yaw / pi
+            # The bottle first, upright at the support's back (clear of the box's inner end:
+            # a bottle dropped on that end rocks the box over the edge).
+            "baking_paper_box": [0.5, _unit(edge - margin, y_low, y_high), gap, 0.5],
+            "smoothie_bottle": [-0.5, _unit(-0.10, y_low, y_high), gap, 0.0],
         }
         out[f"box {margin * 100:.1f} cm behind the edge"] = _action(env, genes)
     return out

@@ -46,7 +46,15 @@ SEARCH_CONFIGS: dict[str, SearchConfig] = {
             "(79.6 vs 74.1 % task score, 3 seeds each at 1024 x 16)"
         ),
     ),
-    "Simify-Cantilever": SearchConfig(),
+    "Simify-Cantilever": SearchConfig(
+        height_mode="drop",
+        why=(
+            "absolute heights let the search release the box 10 cm above the support, which "
+            "the simulation forgives and an arm does not (3 of 10 executions tipped it over "
+            "the edge); drop gaps keep releases within 5 cm of the surface below at the same "
+            "search score (80.2 vs 79.3 %, 5 seeds)"
+        ),
+    ),
     "Simify-Dominoes": SearchConfig(),
 }
 
