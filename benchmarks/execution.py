@@ -11,6 +11,9 @@ the executed task score against the plan's expected score, and planning time per
 Targets: every object placed in at least 8 of 10 seeds; executed score within 15 points of the
 expected one; planning under 2 s per object on one core. The plans are made first (on every
 core); the executions then run pinned to one core (``--cores``), one thread each.
+``--perception-noise plan`` (or ``POS_STD,ROT_STD``) perturbs the object poses the executor
+plans from, as a pose estimate would (:class:`robot.perception.NoisyPoses`, seeded by the
+run's seed); ``plan``: the plan's own placement noise, the noise its expected score assumes.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ import numpy as np
 
 from robot.drivers import make_driver
 from robot.executor import ExecuteConfig, Executor
+from robot.perception import parse_perception_noise
 from simify_gym.builtin import builtin_scene_dir
 from simify_gym.cli import main as simify
 from simify_gym.plan import load_plan
@@ -65,10 +69,25 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--num-envs", type=int, default=512)
     parser.add_argument("--generations", type=int, default=12)
-    parser.add_argument("--out", type=Path, default=RESULTS / "execution.json")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="results JSON (default: results/execution.json, execution_perception.json with"
+        " --perception-noise)",
+    )
     parser.add_argument("--plans", type=Path, default=None, help="reuse / keep plans here")
     parser.add_argument("--cores", type=int, default=1, help="cores the executions run on")
+    parser.add_argument(
+        "--perception-noise",
+        default=None,
+        metavar="plan|POS_STD,ROT_STD",
+        help="Gaussian noise on the perceived object poses (default off)",
+    )
     args = parser.parse_args()
+    if args.out is None:
+        name = "execution_perception.json" if args.perception_noise else "execution.json"
+        args.out = RESULTS / name
 
     plans = {}
     for task in args.tasks:
@@ -84,11 +103,15 @@ def main() -> None:
         scene = load_scene(builtin_scene_dir(task))
         plan = plans[task]
         stages: dict[str, Counter] = {name: Counter() for name in plan["order"]}
+        noise = parse_perception_noise(args.perception_noise, plan)
         scores, planning = [], []
         for seed in range(args.seeds):
             start = time.perf_counter()
             report = Executor(
-                scene, make_driver("sim"), config=ExecuteConfig(seed=seed), log=None
+                scene,
+                make_driver("sim"),
+                config=ExecuteConfig(seed=seed, perception_noise=noise),
+                log=None,
             ).run(plan)
             seconds = time.perf_counter() - start
             reached = {o.name: o.stage for o in report.objects}
@@ -107,6 +130,7 @@ def main() -> None:
         expected = float(plan["expected"]["task_score_mean"])
         summary[task] = {
             "expected_score": expected,
+            "perception_noise": report.perception_noise,
             "executed_score_mean": float(np.mean(scores)),
             "executed_score_std": float(np.std(scores)),
             "placed_per_object": {n: c["done"] for n, c in stages.items()},
@@ -131,7 +155,8 @@ def main() -> None:
             f" {s['planning_s_mean']:.2f} / {s['planning_s_max']:.2f} s |"
         )
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"summary": summary, "runs": runs}, indent=2) + "\n")
+    data = {"perception_noise": args.perception_noise, "summary": summary, "runs": runs}
+    args.out.write_text(json.dumps(data, indent=2) + "\n")
     print(f"wrote {args.out}")
 
 

@@ -29,7 +29,17 @@ def add_commands(sub) -> None:
     )
     cmd.add_argument("--host", default=None, help="the arm's address (franka driver)")
     cmd.add_argument("--out", default=None, help="folder for execution.json (and trajectories)")
-    cmd.add_argument("--seed", type=int, default=0, help="grasp sampling seed")
+    cmd.add_argument(
+        "--seed", type=int, default=0, help="seed of the grasp sampling and perception noise"
+    )
+    cmd.add_argument(
+        "--perception-noise",
+        default=None,
+        metavar="plan|POS_STD,ROT_STD",
+        help="perturb the object poses the executor plans from by Gaussian noise, std per axis"
+        " (m, rad), as a pose estimate would; 'plan': the plan's placement_noise (default off;"
+        " the simulation keeps the true poses)",
+    )
     cmd.add_argument(
         "--no-pictures",
         action="store_true",
@@ -56,6 +66,7 @@ def cmd_execute(args) -> int:
     from robot.drivers import make_driver
     from robot.drivers.base import DriverError
     from robot.executor import ExecuteConfig, Executor, base_pose
+    from robot.perception import parse_perception_noise
     from simify_gym.errors import FileFieldError
     from simify_gym.files import atomic_write_text
     from simify_gym.plan import check_plan_scene, load_plan
@@ -81,7 +92,8 @@ def cmd_execute(args) -> int:
             # command is checked against it before it is sent
             kwargs["host"] = args.host
         driver = make_driver(args.driver, **kwargs)
-        config = ExecuteConfig(speed=args.speed, seed=args.seed)
+        noise = parse_perception_noise(args.perception_noise, plan)
+        config = ExecuteConfig(speed=args.speed, seed=args.seed, perception_noise=noise)
         report = Executor(scene, driver, base, config).run(plan)
     except (FileFieldError, DriverError, ValueError, ImportError) as exc:
         print(f"simify execute: error: {exc}", file=sys.stderr)

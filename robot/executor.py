@@ -31,6 +31,7 @@ from robot.motion import (
     plan_retreat,
     table_box,
 )
+from robot.perception import NoisyPoses
 from robot.trajectory import STAGES, ObjectMotion, Segment, TimedTrajectory
 from simify_gym.geometry import transform_points
 from simify_gym.scene_format import SceneSpec
@@ -58,7 +59,11 @@ class ExecuteConfig:
         place_tolerance: An object released farther than this from its goal (m) failed at
             placement.
         settle_time: Seconds to let the scene settle after each release (sim).
-        seed: Seed of the grasp sampling.
+        seed: Seed of the grasp sampling (and of the perception noise).
+        perception_noise: ``(position_std m, rotation_std rad)`` of the Gaussian error of the
+            object poses the executor perceives — the poses it plans grasps and obstacles from
+            (:class:`robot.perception.NoisyPoses`); the driver keeps the true poses, and the
+            outcome checks and the score use them. None: perceive the true poses.
     """
 
     speed: float = 0.5
@@ -68,6 +73,7 @@ class ExecuteConfig:
     place_tolerance: float = 0.03
     settle_time: float = 1.0
     seed: int = 0
+    perception_noise: tuple[float, float] | None = None
 
 
 @dataclass
@@ -121,6 +127,7 @@ class ExecutionReport:
     expected_score: float
     seconds: float
     motions: list[ObjectMotion] = field(default_factory=list)
+    perception_noise: dict[str, float] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready fields."""
@@ -132,7 +139,14 @@ class ExecutionReport:
             "executed_score": self.executed_score,
             "expected_score": self.expected_score,
             "seconds": self.seconds,
+            "perception_noise": self.perception_noise,
         }
+
+
+def _noise_dict(noise: tuple[float, float] | None) -> dict[str, float] | None:
+    if noise is None:
+        return None
+    return {"position_std": float(noise[0]), "rotation_std": float(noise[1])}
 
 
 def goal_poses(plan: dict[str, Any]) -> dict[str, np.ndarray]:
@@ -228,6 +242,12 @@ class Executor:
         self.config = config or ExecuteConfig()
         self.say = log or (lambda _: None)
         self.observes = driver.name != "dry-run"  # a dry run moves nothing: no outcome checks
+        #: Where the executor perceives an object's pose (to plan from): the driver's pose,
+        #: with the configured pose-estimate noise.
+        self.perceive: Callable[[str], np.ndarray] = driver.object_pose
+        if self.config.perception_noise is not None:
+            pos_std, rot_std = self.config.perception_noise
+            self.perceive = NoisyPoses(driver.object_pose, pos_std, rot_std, self.config.seed)
 
     def run(self, plan: dict[str, Any]) -> ExecutionReport:
         """Execute every object of the plan in order; stops at the first failed object."""
@@ -267,11 +287,12 @@ class Executor:
             expected,
             time.perf_counter() - start,
             motions,
+            _noise_dict(self.config.perception_noise),
         )
 
     # ------------------------------------------------------------------ one object
     def _poses(self) -> dict[str, np.ndarray]:
-        return {o.name: self.driver.object_pose(o.name) for o in self.scene.objects}
+        return {o.name: self.perceive(o.name) for o in self.scene.objects}
 
     def _one(self, planner: Planner, name: str, goals: dict, q: np.ndarray):
         cfg = self.config

@@ -238,3 +238,45 @@ def test_execute_real_example_rehearses_from_a_frame(tmp_path, monkeypatch):
     report = json.loads((tmp_path / "real" / "execution.json").read_text())
     assert report["driver"] == "dry-run" and report["objects"][0]["ok"]
     assert validate_file(tmp_path / "real" / "trajectories.json") == []
+
+
+def test_perception_noise_perturbs_only_the_perceived_poses(tmp_path, capsys):
+    from robot.drivers.dry_run import DryRunDriver
+    from robot.executor import ExecuteConfig
+    from robot.perception import NoisyPoses, parse_perception_noise
+    from simify_gym.geometry import quat_angle
+
+    true = np.array([0.1, -0.2, 0.3, 1.0, 0.0, 0.0, 0.0])
+    noisy = NoisyPoses(lambda name: true, 0.01, 0.02, seed=3)
+    seen = np.stack([noisy("box") for _ in range(2000)])
+    assert np.allclose(np.std(seen[:, :3] - true[:3], axis=0), 0.01, rtol=0.1)
+    assert np.allclose(np.mean(seen[:, :3] - true[:3], axis=0), 0.0, atol=0.001)
+    assert np.allclose(np.linalg.norm(seen[:, 3:], axis=1), 1.0)
+    # the angle of a rotation vector with std 0.02 rad per axis: RMS 0.02 * sqrt(3)
+    angle = quat_angle(seen[:, 3:], true[3:])
+    assert np.sqrt(np.mean(angle**2)) == pytest.approx(0.02 * np.sqrt(3), rel=0.1)
+    # seeded: the same seed replays the same poses; the source's pose is left alone
+    again = NoisyPoses(lambda name: true, 0.01, 0.02, seed=3)
+    assert np.array_equal(np.stack([again("box") for _ in range(2000)]), seen)
+    assert np.array_equal(true, [0.1, -0.2, 0.3, 1.0, 0.0, 0.0, 0.0])
+
+    # the executor plans from the perceived poses; the driver keeps the true ones
+    scene = box_scene(tmp_path)
+    driver = DryRunDriver(tmp_path / "traj.json", pose_source=lambda name: true)
+    off = Executor(scene, driver, log=None)
+    assert np.array_equal(off._poses()["box"], true)
+    on = Executor(scene, driver, config=ExecuteConfig(perception_noise=(0.01, 0.02)), log=None)
+    assert not np.allclose(on._poses()["box"], true)
+    assert np.array_equal(driver.object_pose("box"), true)
+
+    plan = {"placement_noise": {"position_std": 0.01, "rotation_std": 0.02}}
+    assert parse_perception_noise(None, plan) is None
+    assert parse_perception_noise("plan", plan) == (0.01, 0.02)
+    assert parse_perception_noise("0.005,0.01", plan) == (0.005, 0.01)
+    for bad in ("1cm", "0.01", "-0.01,0.02"):
+        with pytest.raises(ValueError, match="perception-noise"):
+            parse_perception_noise(bad, plan)
+    plan_path = full_plan(scene, GOAL, tmp_path / "plan.json")
+    args = ["execute", str(plan_path), "--driver", "dry-run", "--perception-noise", "lots"]
+    assert main(args) == 2
+    assert "--perception-noise" in capsys.readouterr().err
