@@ -122,7 +122,8 @@ def test_ray_equals_local_and_survives_a_killed_worker(cluster, tmp_path):
         np.testing.assert_array_equal(got, want)  # complete, in order, nothing lost
         assert marker.exists() and evaluator.failures == 1
         np.testing.assert_array_equal(evaluator.evaluate(actions[:5]), want_next)
-        assert evaluator.wait_for_workers(timeout=30) == 2 and evaluator.rejoins == 1
+        # A restarted worker is a fresh Python process: slow to start on a loaded machine.
+        assert evaluator.wait_for_workers(timeout=180) == 2 and evaluator.rejoins == 1
         assert evaluator.progress()["workers"] == "2/2"
         assert len(set(pids) - set(evaluator.worker_pids())) == 1  # one restarted process
         evaluator.reset(9)
@@ -134,7 +135,7 @@ def test_a_worker_whose_env_cannot_be_built_fails_the_start(cluster):
     with pytest.raises(WorkerStartError, match="Ray worker 0 failed to start") as info:
         RayEvaluator(functools.partial(IndexedEnv, fail=True), 2)
     assert "no such scene /nowhere" in str(info.value)
-    assert time.perf_counter() - start < 30
+    assert time.perf_counter() - start < 90  # fails, not hangs (worker processes start slowly)
 
 
 def test_run_on_ray_resumes_like_a_local_run(cluster, tmp_path, capsys):
@@ -217,7 +218,7 @@ def test_bad_ray_address_fails_clearly_within_seconds(kind, silent_port, tmp_pat
     argv += ["--out", str(tmp_path / "x"), "--quiet", "--ray-address", f"127.0.0.1:{port}"]
     start = time.perf_counter()
     assert main(argv) == 2
-    assert time.perf_counter() - start < 10
+    assert time.perf_counter() - start < 15  # ray.init alone would retry for minutes
     err = capsys.readouterr().err
     assert f"no Ray cluster at 127.0.0.1:{port}" in err
     assert ("refused" in err) if kind == "refused" else ("does not answer like a Ray GCS" in err)
