@@ -5,7 +5,7 @@ placement noise a plan's expected score averages over (``plan.json``'s ``placeme
 :class:`NoisyPoses` models that: each time a pose is perceived it is perturbed by Gaussian noise
 — a position offset with ``position_std`` per axis (m) and a world-frame rotation vector with
 ``rotation_std`` per axis (rad), applied as the optimiser applies its placement noise
-(``small_rotation_quat(noise) * q``) — from a seeded generator, so a run replays exactly. The
+(:func:`simify_gym.geometry.perturb_poses`) — from a seeded generator, so a run replays exactly. The
 driver, and the simulation behind it, keep the true poses.
 """
 
@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from simify_gym.geometry import quat_multiply, small_rotation_quat
+from simify_gym.geometry import perturb_poses
 
 
 def plan_noise(plan: dict[str, Any]) -> tuple[float, float]:
@@ -67,9 +67,9 @@ class NoisyPoses:
 
     def __call__(self, name: str) -> np.ndarray:
         """The perceived pose ``[x, y, z, qw, qx, qy, qz]`` of ``name`` (fresh noise)."""
-        pose = np.array(self.source(name), dtype=np.float64)
         noise = self.rng.standard_normal(6)
-        pose[:3] += noise[:3] * self.position_std
-        q = quat_multiply(small_rotation_quat(noise[3:] * self.rotation_std), pose[3:])
-        pose[3:] = q / np.linalg.norm(q)
+        noise[:3] *= self.position_std
+        noise[3:] *= self.rotation_std
+        pose = perturb_poses(self.source(name), noise)
+        pose[3:] /= np.linalg.norm(pose[3:])
         return pose

@@ -29,7 +29,7 @@ from mani_skill.envs.sapien_env import BaseEnv
 from scipy.special import ndtri
 
 from simify_gym.codec import Arrangement, ArrangementCodec
-from simify_gym.geometry import quat_multiply, small_rotation_quat
+from simify_gym.geometry import perturb_poses
 from simify_gym.heights import DropHeights
 from simify_gym.penetration import PenetrationCheck
 from simify_gym.rollout import EpisodeResult, SettleConfig, run_episodes
@@ -353,10 +353,7 @@ class ArrangementEnv(BaseEnv):
 
     def noisy_goals(self, arrangement: Arrangement, noise: np.ndarray) -> np.ndarray:
         """Goal poses plus noise ``(N, M, 6)``: position offsets (m) and rotation vectors (rad)."""
-        poses = np.array(arrangement.poses, dtype=np.float64)
-        poses[..., :3] += noise[..., :3]
-        poses[..., 3:] = quat_multiply(small_rotation_quat(noise[..., 3:]), poses[..., 3:])
-        return poses
+        return perturb_poses(arrangement.poses, noise)
 
     def _draw_noise(self) -> np.ndarray:
         # Per rollout, keyed by (seed, rollout index): the same seed replays the same noise,

@@ -57,6 +57,24 @@ def small_rotation_quat(rotvec: np.ndarray) -> np.ndarray:
     return flat.reshape(*rotvec.shape[:-1], 4)
 
 
+def perturb_poses(poses: np.ndarray, noise: np.ndarray) -> np.ndarray:
+    """Poses moved by noise: the placement noise of the search, a pose estimate's error.
+
+    Args:
+        poses: ``(..., 7)`` as ``[x, y, z, qw, qx, qy, qz]``.
+        noise: ``(..., 6)``: position offsets (m), then world-frame rotation vectors (rad),
+            applied as ``small_rotation_quat(rotvec) * q``.
+
+    Returns:
+        ``(..., 7)`` float64 new poses.
+    """
+    out = np.array(poses, dtype=np.float64)
+    noise = np.asarray(noise, dtype=np.float64)
+    out[..., :3] += noise[..., :3]
+    out[..., 3:] = quat_multiply(small_rotation_quat(noise[..., 3:]), out[..., 3:])
+    return out
+
+
 def transform_points(poses: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Move object-frame points by poses.
 

@@ -360,7 +360,7 @@ def plan_to_action(
         pose = obj["goal_pose"]
         poses[0, index[obj["name"]]] = [*pose["p"], *pose["q"]]
     if env.height_mode == "drop":
-        return _drop_action(plan, env, order, poses, plan_file)
+        return _drop_action(plan, env, order, poses, index, plan_file)
     if env.height_mode != "absolute":
         raise ValueError(f"unknown height_mode {env.height_mode!r}")
     action = env.encode(Arrangement(order=order, poses=poses))
@@ -374,6 +374,7 @@ def _drop_action(
     env: Any,
     order: np.ndarray,
     poses: np.ndarray,
+    index: dict[str, int],
     plan_file: str | os.PathLike,
 ) -> np.ndarray:
     """The recorded action of a drop plan, checked against its order and goal poses."""
@@ -396,7 +397,6 @@ def _drop_action(
     decoded = env.decode(action)
     if not np.array_equal(decoded.order, order):
         raise PlanError(plan_file, "action", "decodes to another placement order than 'order'")
-    index = {o.name: i for i, o in enumerate(env.scene_spec.movable)}
     _check_replay(plan, decoded, poses, index, plan_file, check_z=False, field="action")
     return action
 

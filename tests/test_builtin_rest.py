@@ -13,21 +13,9 @@ from sapien import physx
 from simify_gym.builtin import builtin_scene_dir
 from simify_gym.geometry import quat_angle
 from simify_gym.scene_format import load_scene
+from simify_gym.sim.build import add_collision
 
 NUDGE = 0.02  # rad/s about a random axis: far below anything an arm's approach imparts
-
-
-def _material(friction: float, restitution: float) -> physx.PhysxMaterial:
-    return physx.PhysxMaterial(friction, friction, restitution)
-
-
-def _add_collision(builder, obj) -> None:
-    source = obj.collision_mesh or obj.visual_mesh
-    mat = _material(obj.friction, obj.restitution)
-    if obj.collision_mesh is not None:
-        builder.add_multiple_convex_collisions_from_file(str(source), material=mat)
-    else:
-        builder.add_convex_collision_from_file(str(source), material=mat)
 
 
 def _initial_scene(spec):
@@ -36,13 +24,14 @@ def _initial_scene(spec):
     table = spec.table
     half = np.array(table.size) / 2 if table.type == "box" else np.array([5.0, 5.0, 0.05])
     builder = scene.create_actor_builder()
-    builder.add_box_collision(half_size=half, material=_material(table.friction, 0.0))
+    table_material = physx.PhysxMaterial(table.friction, table.friction, table.restitution)
+    builder.add_box_collision(half_size=half, material=table_material)
     builder.set_initial_pose(sapien.Pose([0, 0, table.top_z - half[2]]))
     builder.build_static("table")
     bodies = {}
     for obj in spec.objects:
         builder = scene.create_actor_builder()
-        _add_collision(builder, obj)
+        add_collision(builder, obj, density=1000.0)  # the mass is set below
         builder.set_initial_pose(sapien.Pose(obj.initial_pose.p, obj.initial_pose.q))
         if obj.role == "static":
             builder.build_static(obj.name)

@@ -94,6 +94,19 @@ def _material(friction: float, restitution: float) -> physx.PhysxMaterial:
     )
 
 
+def add_collision(builder, obj: ObjectSpec, density: float) -> None:
+    """Add an object's convex collision parts (its collision mesh, else its visual mesh's
+    hull) with its friction and restitution to a SAPIEN actor builder.
+    """
+    mat = _material(obj.friction, obj.restitution)
+    if obj.collision_mesh is not None:
+        builder.add_multiple_convex_collisions_from_file(
+            str(obj.collision_mesh), material=mat, density=density
+        )
+    else:
+        builder.add_convex_collision_from_file(str(obj.visual_mesh), material=mat, density=density)
+
+
 def _pose(p, q=(1.0, 0.0, 0.0, 0.0)) -> sapien.Pose:
     return sapien.Pose(p=np.asarray(p, dtype=np.float32), q=np.asarray(q, dtype=np.float32))
 
@@ -140,7 +153,7 @@ class SceneBuilder:
             builder.build_static(f"parking{tag}")
         for obj in self.scene.by_role("static"):
             builder = self.ms_scene.create_actor_builder()
-            self._add_collision(builder, obj, density=1000.0)
+            add_collision(builder, obj, density=1000.0)
             builder.initial_pose = _pose(offset + obj.initial_pose.p, obj.initial_pose.q)
             actor = builder.build_static(f"{obj.name}{tag}")
             self._check_shapes(actor, obj)
@@ -151,7 +164,7 @@ class SceneBuilder:
         for i, obj in enumerate(self.scene.dynamic):
             builder = self.ms_scene.create_actor_builder()
             density = obj.resolved_mass / obj.collision_volume
-            self._add_collision(builder, obj, density=density)
+            add_collision(builder, obj, density=density)
             if obj.role == "movable":
                 park = self.layout.parking[i]
                 builder.initial_pose = _pose(offset + park[:3], park[3:])
@@ -168,17 +181,6 @@ class SceneBuilder:
                     body.cmass_local_pose = _pose(obj.center_of_mass, body.cmass_local_pose.q)
             actors.append(actor)
         return actors
-
-    def _add_collision(self, builder, obj: ObjectSpec, density: float) -> None:
-        mat = _material(obj.friction, obj.restitution)
-        if obj.collision_mesh is not None:
-            builder.add_multiple_convex_collisions_from_file(
-                str(obj.collision_mesh), material=mat, density=density
-            )
-        else:
-            builder.add_convex_collision_from_file(
-                str(obj.visual_mesh), material=mat, density=density
-            )
 
     def _check_shapes(self, actor, obj: ObjectSpec) -> None:
         # SAPIEN drops shapes that fail to cook without a word: count what was built.
