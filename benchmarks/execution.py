@@ -14,6 +14,9 @@ core); the executions then run pinned to one core (``--cores``), one thread each
 ``--perception-noise plan`` (or ``POS_STD,ROT_STD``) perturbs the object poses the executor
 plans from, as a pose estimate would (:class:`robot.perception.NoisyPoses`, seeded by the
 run's seed); ``plan``: the plan's own placement noise, the noise its expected score assumes.
+``--perception registered`` estimates the poses as the real pipeline does instead: a depth
+frame with sensor noise before each object, each mesh registered by ICP
+(:class:`robot.perception.RegisteredPoses`); the perceived pick poses' errors are reported.
 """
 
 from __future__ import annotations
@@ -84,9 +87,19 @@ def main() -> None:
         metavar="plan|POS_STD,ROT_STD",
         help="Gaussian noise on the perceived object poses (default off)",
     )
+    parser.add_argument(
+        "--perception",
+        default="exact",
+        choices=("exact", "registered"),
+        help="'registered': poses from a depth frame registered by ICP before each object",
+    )
     args = parser.parse_args()
     if args.out is None:
-        name = "execution_perception.json" if args.perception_noise else "execution.json"
+        name = "execution.json"
+        if args.perception_noise:
+            name = "execution_perception.json"
+        elif args.perception != "exact":
+            name = f"execution_{args.perception}.json"
         args.out = RESULTS / name
 
     plans = {}
@@ -104,13 +117,13 @@ def main() -> None:
         plan = plans[task]
         stages: dict[str, Counter] = {name: Counter() for name in plan["order"]}
         noise = parse_perception_noise(args.perception_noise, plan)
-        scores, planning = [], []
+        scores, planning, seen = [], [], []
         for seed in range(args.seeds):
             start = time.perf_counter()
             report = Executor(
                 scene,
                 make_driver("sim"),
-                config=ExecuteConfig(seed=seed, perception_noise=noise),
+                config=ExecuteConfig(seed=seed, perception=args.perception, perception_noise=noise),
                 log=None,
             ).run(plan)
             seconds = time.perf_counter() - start
@@ -118,6 +131,7 @@ def main() -> None:
             for name in plan["order"]:
                 stages[name][reached.get(name, "not tried")] += 1
             planning += [o.planning_seconds for o in report.objects]
+            seen += [o.perception_error for o in report.objects if o.perception_error]
             scores.append(report.executed_score)
             runs.append({"task": task, "seed": seed, "seconds": seconds, **report.to_dict()})
             print(
@@ -138,7 +152,13 @@ def main() -> None:
             "planning_s_median": float(np.median(planning)),
             "planning_s_mean": float(np.mean(planning)),
             "planning_s_max": float(np.max(planning)),
+            "perception": args.perception,
         }
+        if seen:  # how far each picked object's perceived pose was from the truth
+            for key in ("position_m", "surface_m"):
+                values = [e[key] for e in seen]
+                summary[task][f"perception_{key}_median"] = float(np.median(values))
+                summary[task][f"perception_{key}_max"] = float(np.max(values))
 
     print("\n| task | object | " + " | ".join(STAGE_ORDER) + " | not tried |")
     print("|---|---|" + "---:|" * (len(STAGE_ORDER) + 1))
@@ -154,8 +174,24 @@ def main() -> None:
             f" ± {s['executed_score_std']:.1f} | {s['planning_s_median']:.2f} /"
             f" {s['planning_s_mean']:.2f} / {s['planning_s_max']:.2f} s |"
         )
+    if any("perception_position_m_median" in s for s in summary.values()):
+        print("\n| task | perceived pick pose error: position median / max | ADD-S median / max |")
+        print("|---|---:|---:|")
+        for task, s in summary.items():
+            if "perception_position_m_median" in s:
+                print(
+                    f"| {task} | {s['perception_position_m_median'] * 1000:.1f} /"
+                    f" {s['perception_position_m_max'] * 1000:.1f} mm |"
+                    f" {s['perception_surface_m_median'] * 1000:.1f} /"
+                    f" {s['perception_surface_m_max'] * 1000:.1f} mm |"
+                )
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    data = {"perception_noise": args.perception_noise, "summary": summary, "runs": runs}
+    data = {
+        "perception": args.perception,
+        "perception_noise": args.perception_noise,
+        "summary": summary,
+        "runs": runs,
+    }
     args.out.write_text(json.dumps(data, indent=2) + "\n")
     print(f"wrote {args.out}")
 

@@ -96,6 +96,7 @@ def register(
     n_model: int = 4000,
     n_points: int = 10000,
     seed: int = 0,
+    initial: np.ndarray | None = None,
 ) -> Registration:
     """Find the pose (and optionally the uniform scale) that puts ``mesh`` onto ``points``.
 
@@ -113,6 +114,11 @@ def register(
         n_points: At most this many observed points are used (a seeded random subset; the yaw
             starts are tried on fewer).
         seed: Seed of the sampling.
+        initial: ``(4, 4)`` a guess of the world_from_mesh pose (tracking: the pose the
+            object was last seen at). The yaw starts are then turned about the vertical
+            through the guess's position, starting from the guess itself, instead of from the
+            upright mesh at the points' centroid; so an object lying on its side is found from
+            a guess that lies on its side. ``yaw_starts=1`` starts from the guess alone.
 
     Returns:
         The registration.
@@ -138,7 +144,13 @@ def register(
         if not (np.isfinite(scale) and scale > 0):
             raise ValueError(f"register: initial_scale must be positive, got {scale}")
     surface = _Surface(mesh)
-    transform = _best_rigid(observed, model, surface, scale, yaw_starts, max_correspondence, seed)
+    if initial is not None:
+        initial = np.asarray(initial, dtype=np.float64)
+        if initial.shape != (4, 4) or not np.all(np.isfinite(initial)):
+            raise ValueError(f"register: initial must be a finite (4, 4) pose, got {initial.shape}")
+    transform = _best_rigid(
+        observed, model, surface, scale, yaw_starts, max_correspondence, seed, initial
+    )
     if with_scale:
         diagonal = scale * float(np.linalg.norm(mesh.extents))
         distances = [_STAGES[1] * diagonal, max_correspondence]
@@ -161,10 +173,13 @@ def _best_rigid(
     yaw_starts: int,
     max_correspondence: float,
     seed: int,
+    initial: np.ndarray | None = None,
 ) -> np.ndarray:
     """Point-to-plane ICP of the observed points onto the (scaled) model from each yaw start.
 
     The starts are tried on a subset of the points; the best is polished with all of them.
+    Without ``initial`` each start is the upright model turned about z, its centroid on the
+    points'; with it, the guess turned about the vertical through its own position.
 
     Returns:
         The rigid world_from_model transform of the best start.
@@ -182,8 +197,12 @@ def _best_rigid(
     )
     best: tuple[tuple[float, float], np.ndarray] | None = None
     for yaw in np.arange(yaw_starts) * (2 * np.pi / yaw_starts):
-        start = _yaw(yaw)
-        start[:3, 3] = subset.mean(axis=0) - start[:3, :3] @ scaled.mean(axis=0)
+        if initial is None:
+            start = _yaw(yaw)
+            start[:3, 3] = subset.mean(axis=0) - start[:3, :3] @ scaled.mean(axis=0)
+        else:
+            start = initial.copy()
+            start[:3, :3] = _yaw(yaw)[:3, :3] @ initial[:3, :3]
         matrix = _inverse_rigid(start)  # model_from_world: ICP moves the observation
         for distance in distances:
             matrix = _reg.registration_icp(

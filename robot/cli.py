@@ -41,6 +41,14 @@ def add_commands(sub) -> None:
         " the simulation keeps the true poses)",
     )
     cmd.add_argument(
+        "--perception",
+        default="exact",
+        choices=("exact", "registered"),
+        help="where the executor's object poses come from: the driver's ('exact', the default),"
+        " or a depth frame of the simulated scene registered by ICP before each object"
+        " ('registered': the real pipeline's pose estimate, its error measured)",
+    )
+    cmd.add_argument(
         "--no-pictures",
         action="store_true",
         help="skip the pictures of a simulated execution (PNG frames, a grid, a GIF)",
@@ -93,7 +101,9 @@ def cmd_execute(args) -> int:
             kwargs["host"] = args.host
         driver = make_driver(args.driver, **kwargs)
         noise = parse_perception_noise(args.perception_noise, plan)
-        config = ExecuteConfig(speed=args.speed, seed=args.seed, perception_noise=noise)
+        config = ExecuteConfig(
+            speed=args.speed, seed=args.seed, perception=args.perception, perception_noise=noise
+        )
         report = Executor(scene, driver, base, config).run(plan)
     except (FileFieldError, DriverError, ValueError, ImportError) as exc:
         print(f"simify execute: error: {exc}", file=sys.stderr)

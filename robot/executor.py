@@ -31,7 +31,7 @@ from robot.motion import (
     plan_retreat,
     table_box,
 )
-from robot.perception import NoisyPoses
+from robot.perception import NoisyPoses, RegisteredPoses, pose_surface_error, scene_camera
 from robot.trajectory import STAGES, ObjectMotion, Segment, TimedTrajectory
 from simify_gym.geometry import transform_points
 from simify_gym.scene_format import SceneSpec
@@ -43,6 +43,7 @@ READY = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 
 SHOULDER_HEIGHT = 0.333  # m above the base: where the Panda's reach is measured from
 MIN_REACH = 0.35  # m: picks and places closer to the base (horizontally) are hard to reach
 BASE_CLEARANCE = 0.12  # m between the base and any object's footprint
+PERCEPTIONS = ("exact", "registered")
 LIFT = np.array([0.0, 0.0, 0.10, 0.0, 0.0, 0.0, 0.0])  # the planner's lift and hover height
 
 
@@ -60,10 +61,16 @@ class ExecuteConfig:
             placement.
         settle_time: Seconds to let the scene settle after each release (sim).
         seed: Seed of the grasp sampling (and of the perception noise).
-        perception_noise: ``(position_std m, rotation_std rad)`` of the Gaussian error of the
-            object poses the executor perceives — the poses it plans grasps and obstacles from
-            (:class:`robot.perception.NoisyPoses`); the driver keeps the true poses, and the
-            outcome checks and the score use them. None: perceive the true poses.
+        perception: Where the executor's object poses (the ones it plans grasps and obstacles
+            from) come from: ``"exact"``, the driver's poses (with ``perception_noise`` if
+            set); ``"registered"``, a depth frame of the driver's scene before each object,
+            registered by ICP (:class:`robot.perception.RegisteredPoses`; for the ``sim``
+            driver, whose poses are the truth). The driver keeps the true poses, and the
+            outcome checks and the score use them.
+        perception_noise: ``(position_std m, rotation_std rad)`` of a Gaussian error added to
+            the exact poses (:class:`robot.perception.NoisyPoses`). None: no error.
+        camera_pose: ``(4, 4)`` world_from_camera of the ``"registered"`` perception's camera;
+            default :func:`robot.perception.scene_camera`, across the table from the arm.
     """
 
     speed: float = 0.5
@@ -73,7 +80,17 @@ class ExecuteConfig:
     place_tolerance: float = 0.03
     settle_time: float = 1.0
     seed: int = 0
+    perception: str = "exact"
     perception_noise: tuple[float, float] | None = None
+    camera_pose: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.perception not in PERCEPTIONS:
+            raise ValueError(
+                f"unknown perception {self.perception!r}; valid: {', '.join(PERCEPTIONS)}"
+            )
+        if self.perception != "exact" and self.perception_noise is not None:
+            raise ValueError("perception noise is added to exact poses only (perception='exact')")
 
 
 @dataclass
@@ -89,7 +106,13 @@ class ObjectOutcome:
         planning_seconds: Time spent sampling grasps and planning.
         position_error: Distance of the object from its goal when the hand let go (m), NaN if
             unknown.
+        release_offset: Where the object was when the hand let go, minus its goal (m, world
+            frame), None if unknown.
         segments: The driver's per-segment results.
+        perception_error: How far the perceived pick pose was from the driver's:
+            ``position_m`` and ``surface_m`` (ADD-S), and the ``seconds`` the look took (not
+            part of ``planning_seconds``); None when the executor perceives the driver's poses
+            themselves.
     """
 
     name: str
@@ -100,6 +123,8 @@ class ObjectOutcome:
     planning_seconds: float = 0.0
     position_error: float = math.nan
     segments: list[dict[str, Any]] = field(default_factory=list)
+    perception_error: dict[str, float] | None = None
+    release_offset: tuple[float, float, float] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready fields."""
@@ -112,6 +137,8 @@ class ObjectOutcome:
             "planning_seconds": self.planning_seconds,
             "position_error_m": None if math.isnan(self.position_error) else self.position_error,
             "segments": self.segments,
+            "perception_error": self.perception_error,
+            "release_offset_m": None if self.release_offset is None else list(self.release_offset),
         }
 
 
@@ -128,6 +155,7 @@ class ExecutionReport:
     seconds: float
     motions: list[ObjectMotion] = field(default_factory=list)
     perception_noise: dict[str, float] | None = None
+    perception: str = "exact"
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready fields."""
@@ -139,6 +167,7 @@ class ExecutionReport:
             "executed_score": self.executed_score,
             "expected_score": self.expected_score,
             "seconds": self.seconds,
+            "perception": self.perception,
             "perception_noise": self.perception_noise,
         }
 
@@ -243,7 +272,8 @@ class Executor:
         self.say = log or (lambda _: None)
         self.observes = driver.name != "dry-run"  # a dry run moves nothing: no outcome checks
         #: Where the executor perceives an object's pose (to plan from): the driver's pose,
-        #: with the configured pose-estimate noise.
+        #: with the configured pose-estimate noise, or a registered depth frame (set in run:
+        #: its camera depends on where the arm stands).
         self.perceive: Callable[[str], np.ndarray] = driver.object_pose
         if self.config.perception_noise is not None:
             pos_std, rot_std = self.config.perception_noise
@@ -259,6 +289,15 @@ class Executor:
         planner = Planner(base)
         self.driver.use_planner(planner)  # the franka driver checks commands against its world
         self.driver.start(self.scene, READY)
+        if self.config.perception == "registered":
+            camera = self.config.camera_pose
+            if camera is None:
+                targets = [o.initial_pose.as_array()[:3] for o in self.scene.movable]
+                targets += [g[:3] for g in goals.values()]
+                camera = scene_camera(np.array(targets), base, self.scene.table.top_z)
+            self.perceive = RegisteredPoses(
+                self.scene, self.driver.object_pose, camera, seed=self.config.seed
+            )
         q = READY.copy()
         outcomes: list[ObjectOutcome] = []
         motions: list[ObjectMotion] = []
@@ -288,11 +327,22 @@ class Executor:
             time.perf_counter() - start,
             motions,
             _noise_dict(self.config.perception_noise),
+            self.config.perception,
         )
 
     # ------------------------------------------------------------------ one object
     def _poses(self) -> dict[str, np.ndarray]:
+        if isinstance(self.perceive, RegisteredPoses):
+            self.perceive.look()  # a new frame before each object
         return {o.name: self.perceive(o.name) for o in self.scene.objects}
+
+    def _perception_error(self, name: str, perceived: np.ndarray) -> dict[str, float] | None:
+        if not self.observes or self.perceive == self.driver.object_pose:
+            return None
+        truth = self.driver.object_pose(name)
+        surface = pose_surface_error(self.scene.object(name).visual, perceived, truth)
+        position = float(np.linalg.norm(perceived[:3] - truth[:3]))
+        return {"position_m": position, "surface_m": surface}
 
     def _one(self, planner: Planner, name: str, goals: dict, q: np.ndarray):
         cfg = self.config
@@ -300,6 +350,10 @@ class Executor:
         t0 = time.perf_counter()
         poses = self._poses()
         pick, goal = poses[name], goals[name]
+        seen = self._perception_error(name, pick)
+        if seen is not None:
+            seen["seconds"] = time.perf_counter() - t0
+        t0 = time.perf_counter()  # planning time starts once the poses are known
         obstacles, pick_parts = _obstacles(self.scene, poses, skip=name)
         place_poses = dict(poses)
         place_poses[name] = goal
@@ -339,14 +393,20 @@ class Executor:
         planning = time.perf_counter() - t0
         if motion is None:
             outcome = ObjectOutcome(name, "planning", False, failure, counts, planning)
+            outcome.perception_error = seen
             return outcome, None, q
         outcome, q = self._execute(planner, motion, name, pick, goal, counts, planning)
+        outcome.perception_error = seen
+        if outcome.ok and isinstance(self.perceive, RegisteredPoses):
+            self.perceive.expect(name, goal)  # the next look starts from where it was put
         return outcome, motion, q
 
     def _execute(self, planner, motion: ObjectMotion, name, pick, goal, counts, planning):
         results = []
         q = motion.segments[0].trajectory.qpos[0]
-        release_error = math.nan
+        release_error, offset = math.nan, None
+        # the lift is judged against where the object truly was, not where it was perceived
+        start_z = self.driver.object_pose(name)[2] if self.observes else pick[2]
 
         def failed(stage: str, reason: str):
             return self._failed(name, stage, reason, counts, planning, results), q
@@ -370,9 +430,11 @@ class Executor:
             if self.observes and segment.name == "descent":
                 # Placement is judged where the hand lets go: the goal pose is a release pose
                 # (the plan may drop an object from above, as its simulation did).
-                release_error = float(np.linalg.norm(self.driver.object_pose(name)[:3] - goal[:3]))
+                offset = self.driver.object_pose(name)[:3] - goal[:3]
+                release_error = float(np.linalg.norm(offset))
+                offset = tuple(float(v) for v in offset)
             if self.observes and segment.name == "lift":
-                lifted = self.driver.object_pose(name)[2] - pick[2]
+                lifted = self.driver.object_pose(name)[2] - start_z
                 if lifted < 0.05:
                     return failed(
                         "grasp",
@@ -385,11 +447,12 @@ class Executor:
             error = release_error
             if error > self.config.place_tolerance:
                 outcome, q = failed("placement", f"released {error * 100:.1f} cm from its goal")
-                outcome.position_error = error
+                outcome.position_error, outcome.release_offset = error, offset
                 return outcome, q
         outcome = ObjectOutcome(
             name, "done", True, "", counts, planning, error, [r.to_dict() for r in results]
         )
+        outcome.release_offset = offset
         return outcome, q
 
     def _rank(self, free: list, reach: SeededReach, pick: np.ndarray, goal: np.ndarray):

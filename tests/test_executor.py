@@ -280,3 +280,23 @@ def test_perception_noise_perturbs_only_the_perceived_poses(tmp_path, capsys):
     args = ["execute", str(plan_path), "--driver", "dry-run", "--perception-noise", "lots"]
     assert main(args) == 2
     assert "--perception-noise" in capsys.readouterr().err
+
+
+def test_sim_places_a_box_from_a_registered_depth_frame(tmp_path, capsys):
+    from robot.executor import ExecuteConfig
+
+    scene = box_scene(tmp_path)
+    config = ExecuteConfig(perception="registered")
+    report = Executor(scene, make_driver("sim"), config=config, log=None).run(plan_for(scene, GOAL))
+    (outcome,) = report.objects
+    assert outcome.ok, outcome.reason
+    assert outcome.position_error < 0.01
+    # the box was found by ICP on a noisy depth frame, millimetres from where the sim had it
+    error = outcome.perception_error
+    assert error is not None and error["position_m"] < 0.003 and error["surface_m"] < 0.002
+    assert report.to_dict()["perception"] == "registered"
+    # the perception noise is for exact poses only: the CLI says so
+    plan_path = full_plan(scene, GOAL, tmp_path / "plan.json")
+    args = ["execute", str(plan_path), "--driver", "dry-run", "--perception", "registered"]
+    assert main([*args, "--perception-noise", "plan"]) == 2
+    assert "exact poses only" in capsys.readouterr().err
