@@ -2,10 +2,12 @@
 
 For each object in the plan's order: read where it is now (the driver), sample antipodal grasps
 on its complete mesh, keep those that are collision-free at the pick and at the place, plan the
-eight segments with mplib for the best reachable ones, execute them (the descent guarded by the
-contact force), and check what happened. Each object reports the stage it reached — planning,
-grasp, transfer, placement — and why it stopped there. At the end the task reward of the poses
-the objects came to rest in is compared with the plan's expected score.
+eight segments with mplib for the best reachable ones, execute them (the approach and the descent
+guarded by the contact force), and check what happened. An approach stopped by a contact backs
+out, and a grasp that did not lift the object lets go; then the executor looks again and plans
+with another grasp (``ExecuteConfig.grasp_attempts``). Each object reports the stage it reached —
+planning, grasp, transfer, placement — and why it stopped there. At the end the task reward of
+the poses the objects came to rest in is compared with the plan's expected score.
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ from robot.motion import (
     table_box,
 )
 from robot.perception import NoisyPoses, RegisteredPoses, pose_surface_error, scene_camera
-from robot.trajectory import STAGES, ObjectMotion, Segment, TimedTrajectory
+from robot.trajectory import GRIPPER_OPEN, STAGES, ObjectMotion, Segment, TimedTrajectory
 from simify_gym.geometry import transform_points
 from simify_gym.scene_format import SceneSpec
 from simify_gym.tasks import SettledScene, make_task
@@ -44,6 +46,7 @@ SHOULDER_HEIGHT = 0.333  # m above the base: where the Panda's reach is measured
 MIN_REACH = 0.35  # m: picks and places closer to the base (horizontally) are hard to reach
 BASE_CLEARANCE = 0.12  # m between the base and any object's footprint
 PERCEPTIONS = ("exact", "registered")
+APPROACH = 0.08  # m: the pre-grasp distance along the approach axis (plan_pick_and_place's)
 LIFT = np.array([0.0, 0.0, 0.10, 0.0, 0.0, 0.0, 0.0])  # the planner's lift and hover height
 
 
@@ -71,6 +74,12 @@ class ExecuteConfig:
             the exact poses (:class:`robot.perception.NoisyPoses`). None: no error.
         camera_pose: ``(4, 4)`` world_from_camera of the ``"registered"`` perception's camera;
             default :func:`robot.perception.scene_camera`, across the table from the arm.
+        grasp_attempts: Tries per object at the grasp stage: an approach stopped by a contact
+            (past ``approach_force`` on the hand) backs out along the approach line, and a
+            grasp that did not lift the object opens the hand; then the executor looks again
+            and plans again without the grasps that failed.
+        approach_force: Contact force (N) on the hand that stops an approach; None: approaches
+            are not guarded.
     """
 
     speed: float = 0.5
@@ -83,8 +92,14 @@ class ExecuteConfig:
     perception: str = "exact"
     perception_noise: tuple[float, float] | None = None
     camera_pose: np.ndarray | None = None
+    grasp_attempts: int = 2
+    approach_force: float | None = 30.0
 
     def __post_init__(self) -> None:
+        if int(self.grasp_attempts) != self.grasp_attempts or self.grasp_attempts < 1:
+            raise ValueError(
+                f"grasp_attempts must be a positive integer, got {self.grasp_attempts}"
+            )
         if self.perception not in PERCEPTIONS:
             raise ValueError(
                 f"unknown perception {self.perception!r}; valid: {', '.join(PERCEPTIONS)}"
@@ -109,6 +124,8 @@ class ObjectOutcome:
         release_offset: Where the object was when the hand let go, minus its goal (m, world
             frame), None if unknown.
         segments: The driver's per-segment results.
+        attempts: Grasp attempts made (see :attr:`ExecuteConfig.grasp_attempts`).
+        earlier_failures: Why each attempt before the last one failed.
         perception_error: How far the perceived pick pose was from the driver's:
             ``position_m`` and ``surface_m`` (ADD-S), and the ``seconds`` the look took (not
             part of ``planning_seconds``); None when the executor perceives the driver's poses
@@ -125,6 +142,10 @@ class ObjectOutcome:
     segments: list[dict[str, Any]] = field(default_factory=list)
     perception_error: dict[str, float] | None = None
     release_offset: tuple[float, float, float] | None = None
+    attempts: int = 1
+    earlier_failures: list[str] = field(default_factory=list)
+    #: The failure can be tried again with another grasp (the hand backed out, or let go).
+    retry: bool = field(default=False, repr=False)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready fields."""
@@ -138,6 +159,8 @@ class ObjectOutcome:
             "position_error_m": None if math.isnan(self.position_error) else self.position_error,
             "segments": self.segments,
             "perception_error": self.perception_error,
+            "attempts": self.attempts,
+            "earlier_failures": list(self.earlier_failures),
             "release_offset_m": None if self.release_offset is None else list(self.release_offset),
         }
 
@@ -236,6 +259,14 @@ def _obstacles(scene: SceneSpec, poses: dict[str, np.ndarray], skip: str) -> tup
         parts += world_parts(obj.convex_parts, pose)
     cloud = np.concatenate(points) if points else None
     return Obstacles(boxes=[table_box(scene.table.top_z)], points=cloud), parts
+
+
+def _among(grasp, poses: list[np.ndarray]) -> bool:
+    """Whether ``grasp`` (or its half-turned twin) is one of the object-frame ``poses``."""
+    twin = grasp.flipped().pose
+    return any(
+        np.allclose(grasp.pose, p, atol=1e-9) or np.allclose(twin, p, atol=1e-9) for p in poses
+    )
 
 
 def _held_box(obj, pose: np.ndarray) -> BoxObstacle:
@@ -345,6 +376,25 @@ class Executor:
         return {"position_m": position, "surface_m": surface}
 
     def _one(self, planner: Planner, name: str, goals: dict, q: np.ndarray):
+        """Pick and place one object, with up to ``grasp_attempts`` tries at the grasp."""
+        failed_grasps: list[np.ndarray] = []
+        earlier: list[str] = []
+        planning = 0.0
+        for attempt in range(1, self.config.grasp_attempts + 1):
+            outcome, motion, q, grasp = self._attempt(planner, name, goals, q, failed_grasps)
+            planning += outcome.planning_seconds
+            if outcome.ok or not outcome.retry or attempt == self.config.grasp_attempts:
+                break
+            earlier.append(f"{outcome.stage}: {outcome.reason}")
+            failed_grasps.append(grasp.pose)
+            self.say(f"{name}: {outcome.reason}; looking again (attempt {attempt + 1})")
+        outcome.attempts, outcome.earlier_failures = attempt, earlier
+        outcome.planning_seconds = planning
+        if outcome.ok and isinstance(self.perceive, RegisteredPoses):
+            self.perceive.expect(name, goals[name])  # the next look starts from where it was put
+        return outcome, motion, q
+
+    def _attempt(self, planner: Planner, name: str, goals: dict, q: np.ndarray, failed: list):
         cfg = self.config
         obj = self.scene.object(name)
         t0 = time.perf_counter()
@@ -364,13 +414,14 @@ class Executor:
             seed=cfg.seed,
             center_of_mass=obj.center_of_mass,
         )
+        grasps = [g for g in grasps if not _among(g, failed)]
         free = filter_pick_place(
             grasps, pick, pick_parts, goal, place_parts, table_z=self.scene.table.top_z
         )
         planner.set_obstacles(obstacles)  # the reachability checks see this object's world
         reach = SeededReach(planner.ik, READY)
         ranked = self._rank(free, reach, pick, goal)
-        motion, failure = None, "no collision-free, reachable grasp"
+        motion, failure, grasp = None, "no collision-free, reachable grasp", None
         tried = 0
         for grasp in itertools.islice(ranked, cfg.grasps_to_try):
             tried += 1
@@ -384,6 +435,7 @@ class Executor:
                 held_object=_held_box(obj, pick),
                 object_name=name,
                 ik_seeds=[*reach.solutions(4), READY],
+                approach_force=cfg.approach_force,
             )
             if isinstance(result, ObjectMotion):
                 motion = result
@@ -394,12 +446,10 @@ class Executor:
         if motion is None:
             outcome = ObjectOutcome(name, "planning", False, failure, counts, planning)
             outcome.perception_error = seen
-            return outcome, None, q
+            return outcome, None, q, grasp
         outcome, q = self._execute(planner, motion, name, pick, goal, counts, planning)
         outcome.perception_error = seen
-        if outcome.ok and isinstance(self.perceive, RegisteredPoses):
-            self.perceive.expect(name, goal)  # the next look starts from where it was put
-        return outcome, motion, q
+        return outcome, motion, q, grasp
 
     def _execute(self, planner, motion: ObjectMotion, name, pick, goal, counts, planning):
         results = []
@@ -425,6 +475,8 @@ class Executor:
             result = self.driver.execute(segment)
             results.append(result)
             q = np.asarray(result.qpos, dtype=float)
+            if segment.name == "approach" and (result.status == "stopped" or not result.ok):
+                return self._back_out(planner, name, result, counts, planning, results)
             if not result.ok:
                 return failed(result.stage, result.reason)
             if self.observes and segment.name == "descent":
@@ -436,10 +488,12 @@ class Executor:
             if self.observes and segment.name == "lift":
                 lifted = self.driver.object_pose(name)[2] - start_z
                 if lifted < 0.05:
-                    return failed(
-                        "grasp",
-                        f"object not in the hand after the lift (rose {lifted * 100:.1f} cm)",
-                    )
+                    reason = f"object not in the hand after the lift (rose {lifted * 100:.1f} cm)"
+                    opened = self.driver.execute(Segment("release", None, gripper=GRIPPER_OPEN))
+                    results.append(opened)
+                    outcome, q = failed("grasp", reason)
+                    outcome.retry = opened.ok  # the hand is open above the table again
+                    return outcome, np.asarray(opened.qpos, dtype=float)
         error = math.nan
         if self.observes:
             if hasattr(self.driver, "hold"):
@@ -454,6 +508,22 @@ class Executor:
         )
         outcome.release_offset = offset
         return outcome, q
+
+    def _back_out(self, planner, name, result, counts, planning, results):
+        """An approach stopped by a contact (or blocked): back out along the approach line."""
+        q = np.asarray(result.qpos, dtype=float)
+        reason = f"approach stopped by a contact ({result.reason})"
+        if result.status == "error":
+            reason = f"approach blocked ({result.reason})"
+        back = plan_retreat(planner, q, APPROACH, speed=self.config.speed)
+        if not isinstance(back, TimedTrajectory):
+            reason += f"; no way back out: {back}"
+            return self._failed(name, "grasp", reason, counts, planning, results), q
+        backed = self.driver.execute(Segment("retreat", back))
+        results.append(backed)
+        outcome = self._failed(name, "grasp", reason, counts, planning, results)
+        outcome.retry = backed.ok
+        return outcome, np.asarray(backed.qpos, dtype=float)
 
     def _rank(self, free: list, reach: SeededReach, pick: np.ndarray, goal: np.ndarray):
         """The grasps the arm reaches at the pick, the place and 10 cm above both, best first.

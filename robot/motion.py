@@ -143,6 +143,7 @@ def plan_pick_and_place(
     force_threshold: float = 10.0,
     dt: float = 0.01,
     ik_seeds: Sequence[np.ndarray] = (),
+    approach_force: float | None = None,
 ) -> ObjectMotion | PlanningFailure:
     """Plan, time and check the eight segments of one pick-and-place.
 
@@ -165,6 +166,8 @@ def plan_pick_and_place(
         dt: Sample period of the trajectories (s).
         ik_seeds: More IK start configurations for every goal (e.g. the solutions the grasp's
             reachability test found); the arm's configuration is always tried first.
+        approach_force: Guard the approach: stop it when the contact force on the hand passes
+            this (N), as a finger landing on a misperceived object does. None: unguarded.
 
     Returns:
         The motion, or the failure (stage ``"planning"``, the segment and the reason); on a
@@ -175,7 +178,7 @@ def plan_pick_and_place(
         return _pick_and_place(
             planner, q_start, grasp_pose_world, place_pose_world, obstacles, lift, approach,
             speed, held_object, object_name, guard_height, overshoot, descent_speed,
-            force_threshold, dt, ik_seeds,
+            force_threshold, dt, ik_seeds, approach_force,
         )  # fmt: skip
     finally:
         planner.detach()
@@ -185,7 +188,7 @@ def plan_pick_and_place(
 def _pick_and_place(
     planner, q_start, grasp_pose_world, place_pose_world, obstacles, lift, approach, speed,
     held_object, object_name, guard_height, overshoot, descent_speed, force_threshold, dt,
-    ik_seeds,
+    ik_seeds, approach_force=None,
 ) -> ObjectMotion | PlanningFailure:  # fmt: skip
     """:func:`plan_pick_and_place` without restoring the planner's world."""
     grasp = np.asarray(grasp_pose_world, dtype=float)
@@ -229,7 +232,10 @@ def _pick_and_place(
     into = _timed(planner, into_path, "approach", speed, dt)
     if isinstance(into, PlanningFailure):
         return into
-    segments.append(Segment("approach", concat([to_pre, into])))
+    approach_segment = Segment("approach", concat([to_pre, into]))
+    if approach_force is not None:
+        approach_segment.guarded, approach_segment.force_threshold = True, float(approach_force)
+    segments.append(approach_segment)
     q = into.qpos[-1]
     segments.append(Segment("grasp", hold(q, GRIPPER_TIME, dt), gripper=0.0))
 
@@ -271,9 +277,7 @@ def _pick_and_place(
     descent = _timed(planner, down, "descent", descent_speed, dt)
     if isinstance(descent, PlanningFailure):
         return descent
-    segments.append(
-        Segment("descent", descent, guarded=True, force_threshold=force_threshold)
-    )
+    segments.append(Segment("descent", descent, guarded=True, force_threshold=force_threshold))
     q = descent.qpos[-1]
     segments.append(Segment("release", hold(q, GRIPPER_TIME, dt), gripper=GRIPPER_OPEN))
     planner.detach()

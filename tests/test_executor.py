@@ -300,3 +300,48 @@ def test_sim_places_a_box_from_a_registered_depth_frame(tmp_path, capsys):
     args = ["execute", str(plan_path), "--driver", "dry-run", "--perception", "registered"]
     assert main([*args, "--perception-noise", "plan"]) == 2
     assert "exact poses only" in capsys.readouterr().err
+
+
+class _FirstLookOff:
+    """Perceives the box 2.5 cm off (along x and y) at the first look, exactly after it."""
+
+    def __init__(self, driver):
+        self.driver, self.calls = driver, 0
+
+    def __call__(self, name):
+        self.calls += 1
+        pose = self.driver.object_pose(name)
+        if self.calls == 1:
+            pose[:2] += 0.025  # a finger comes down on the box instead of beside it
+        return pose
+
+
+def test_an_approach_stopped_by_a_misperceived_object_backs_out_and_tries_again(tmp_path):
+    from robot.executor import ExecuteConfig
+
+    scene = box_scene(tmp_path)
+    driver = make_driver("sim")
+    executor = Executor(scene, driver, log=None)
+    executor.perceive = _FirstLookOff(driver)
+    report = executor.run(plan_for(scene, GOAL))
+    (outcome,) = report.objects
+    assert outcome.ok, (outcome.reason, outcome.earlier_failures)
+    assert outcome.attempts == 2 and executor.perceive.calls == 2
+    (first,) = outcome.earlier_failures
+    assert first.startswith("grasp: approach")
+    assert outcome.position_error < 0.01
+
+    # with one attempt the stopped approach is the failure, reported at the grasp stage
+    driver = make_driver("sim")
+    executor = Executor(scene, driver, config=ExecuteConfig(grasp_attempts=1), log=None)
+    executor.perceive = _FirstLookOff(driver)
+    (outcome,) = executor.run(plan_for(scene, GOAL)).objects
+    assert not outcome.ok and outcome.stage == "grasp" and outcome.attempts == 1
+    assert "approach" in outcome.reason
+    approach = outcome.segments[0]
+    assert approach["segment"] == "approach" and approach["status"] in ("stopped", "error")
+    # it stopped at the guard: the box was pushed at most a little
+    box = driver.snapshots()[-1].objects["box"]
+    assert np.linalg.norm(box[:2] - np.array(START[:2])) < 0.02
+    with pytest.raises(ValueError, match="grasp_attempts"):
+        ExecuteConfig(grasp_attempts=0)

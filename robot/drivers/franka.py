@@ -56,12 +56,13 @@ def planner_checks(planner: Any) -> dict[str, Any]:
             ``collisions(q)``) whose world holds the scene's obstacles.
 
     Returns:
-        ``{"fk": ..., "collision_check": ...}``; the planned contact of a guarded segment
-        is allowed, any other collision is not.
+        ``{"fk": ..., "collision_check": ...}``; the planned contact of the guarded descent
+        is allowed, any other collision is not (a guarded approach is checked: its guard is
+        for an object that is not where it was perceived).
     """
 
     def collision_check(qs: np.ndarray, segment: Segment) -> np.ndarray:
-        if segment.guarded:
+        if segment.guarded and segment.name == "descent":  # planned to end in a contact
             return np.zeros(len(qs), dtype=bool)
         return np.array([bool(planner.collisions(q)) for q in qs])
 
