@@ -124,6 +124,8 @@ class ObjectOutcome:
         release_offset: Where the object was when the hand let go, minus its goal (m, world
             frame), None if unknown.
         segments: The driver's per-segment results.
+        planning_failures: Why the planner failed for each grasp it tried before the one it
+            planned (or all of them, at a planning failure), with the seconds each took.
         attempts: Grasp attempts made (see :attr:`ExecuteConfig.grasp_attempts`).
         earlier_failures: Why each attempt before the last one failed.
         perception_error: How far the perceived pick pose was from the driver's:
@@ -142,6 +144,7 @@ class ObjectOutcome:
     segments: list[dict[str, Any]] = field(default_factory=list)
     perception_error: dict[str, float] | None = None
     release_offset: tuple[float, float, float] | None = None
+    planning_failures: list[str] = field(default_factory=list)
     attempts: int = 1
     earlier_failures: list[str] = field(default_factory=list)
     #: The failure can be tried again with another grasp (the hand backed out, or let go).
@@ -159,6 +162,7 @@ class ObjectOutcome:
             "position_error_m": None if math.isnan(self.position_error) else self.position_error,
             "segments": self.segments,
             "perception_error": self.perception_error,
+            "planning_failures": list(self.planning_failures),
             "attempts": self.attempts,
             "earlier_failures": list(self.earlier_failures),
             "release_offset_m": None if self.release_offset is None else list(self.release_offset),
@@ -422,9 +426,10 @@ class Executor:
         reach = SeededReach(planner.ik, READY)
         ranked = self._rank(free, reach, pick, goal)
         motion, failure, grasp = None, "no collision-free, reachable grasp", None
-        tried = 0
+        tried, failures = 0, []
         for grasp in itertools.islice(ranked, cfg.grasps_to_try):
             tried += 1
+            tic = time.perf_counter()
             result = plan_pick_and_place(
                 planner,
                 q,
@@ -441,14 +446,14 @@ class Executor:
                 motion = result
                 break
             failure = str(result)
+            failures.append(f"{failure} ({time.perf_counter() - tic:.2f} s)")
         counts = (len(grasps), len(free), tried)
         planning = time.perf_counter() - t0
         if motion is None:
             outcome = ObjectOutcome(name, "planning", False, failure, counts, planning)
-            outcome.perception_error = seen
-            return outcome, None, q, grasp
-        outcome, q = self._execute(planner, motion, name, pick, goal, counts, planning)
-        outcome.perception_error = seen
+        else:
+            outcome, q = self._execute(planner, motion, name, pick, goal, counts, planning)
+        outcome.perception_error, outcome.planning_failures = seen, failures
         return outcome, motion, q, grasp
 
     def _execute(self, planner, motion: ObjectMotion, name, pick, goal, counts, planning):

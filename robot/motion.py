@@ -44,7 +44,7 @@ from robot.planning import (
     pose_to_matrix,
     table_box,
 )
-from robot.timing import JointLimits, Violation, check_trajectory, hold, time_path
+from robot.timing import MAX_STEP, JointLimits, Violation, check_trajectory, hold, time_path
 from robot.trajectory import GRIPPER_OPEN, ObjectMotion, Segment, TimedTrajectory
 
 __all__ = [
@@ -63,6 +63,7 @@ __all__ = [
     "plan_pick_and_place",
     "plan_retreat",
     "table_box",
+    "time_checked",
     "time_path",
 ]
 
@@ -96,33 +97,73 @@ def _timed(
     dt: float,
     attached: bool | None = None,
 ) -> TimedTrajectory | PlanningFailure:
-    """Time and check a path; with ``attached`` not None, also collision-check the samples."""
+    """Time and check a path; with ``attached`` not None, also collision-check the samples.
+
+    The spline toppra times follows the path's edges closely but not exactly, so a path that
+    grazes an obstacle can come out clipping it: then it is timed again on waypoints four times
+    as dense (:func:`robot.timing.time_path`'s ``max_step``), which hugs the edges 16 times
+    closer, before the segment fails.
+    """
     if isinstance(path, PlanningFailure):
         return PlanningFailure(path.reason, segment)
-    try:
-        traj = time_path(path, planner.limits, speed=speed, dt=dt)
-    except RuntimeError as err:
-        return PlanningFailure(str(err), segment)
-    bad = check_trajectory(traj, planner.limits.scaled(speed))
-    if bad:
-        return PlanningFailure(f"timed path breaks limits: {bad[0]}", segment)
-    if attached is not None:
+    hit = None
+    for max_step in (MAX_STEP, MAX_STEP / 4):
+        try:
+            traj = time_path(path, planner.limits, speed=speed, dt=dt, max_step=max_step)
+        except RuntimeError as err:
+            return PlanningFailure(str(err), segment)
+        bad = check_trajectory(traj, planner.limits.scaled(speed))
+        if bad:
+            return PlanningFailure(f"timed path breaks limits: {bad[0]}", segment)
+        if attached is None:
+            return traj
         hit = planner.first_collision(traj.qpos, attached=attached)
-        if hit is not None:
-            return PlanningFailure(f"timed path collides: {hit}", segment)
-    return traj
+        if hit is None:
+            return traj
+    return PlanningFailure(f"timed path collides: {hit}", segment)
+
+
+def time_checked(
+    planner: Planner, path: np.ndarray, *, speed: float = 0.5, dt: float = 0.01, attached=False
+) -> TimedTrajectory | PlanningFailure:
+    """Time a collision-free path so that the timed samples stay collision-free too.
+
+    Args:
+        planner: The robot, its world set.
+        path: ``(N, 7)`` waypoints (e.g. from :meth:`Planner.plan_to_qpos`).
+        speed: Speed factor.
+        dt: Sample period (s).
+        attached: Check the attached box too.
+
+    Returns:
+        The trajectory, or the failure (segment ``"path"``).
+    """
+    return _timed(planner, path, "path", speed, dt, bool(attached))
 
 
 def plan_retreat(
     planner: Planner, q, distance: float, *, speed: float = 0.5, dt: float = 0.01
 ) -> TimedTrajectory | PlanningFailure:
-    """A straight, collision-checked retreat of ``distance`` back along the TCP's z axis from ``q``.
+    """A straight, collision-checked retreat of ``distance`` from ``q``.
 
-    Drivers use it after a guarded descent stopped early, when the planned retreat no longer
-    starts where the arm is.
+    Back along the TCP's z axis (out of the grasp the way the hand came in) or, where that line
+    collides (a side grasp with a neighbour behind the hand), straight up. The executor uses it
+    after a guarded stop, when the planned retreat no longer starts where the arm is.
     """
-    goal = planner.offset_pose(planner.fk(q), [0.0, 0.0, -distance], local=True)
-    return _timed(planner, planner.plan_line(q, goal), "retreat", speed, dt)
+    path = _retreat_line(planner, np.asarray(q, dtype=float), distance)
+    return _timed(planner, path, "retreat", speed, dt)
+
+
+def _retreat_line(planner: Planner, q: np.ndarray, distance: float) -> np.ndarray | PlanningFailure:
+    """The retreat's joint path: back along the TCP's z, else straight up (see plan_retreat)."""
+    tcp = planner.fk(q)
+    back = planner.plan_line(q, planner.offset_pose(tcp, [0.0, 0.0, -distance], local=True))
+    if not isinstance(back, PlanningFailure):
+        return back
+    up = planner.plan_line(q, planner.offset_pose(tcp, [0.0, 0.0, distance]))
+    if not isinstance(up, PlanningFailure):
+        return up
+    return PlanningFailure(f"{back.reason}; straight up: {up.reason}", "retreat")
 
 
 def plan_pick_and_place(
@@ -199,7 +240,6 @@ def _pick_and_place(
     hover = planner.offset_pose(place, up * lift)
     guard = planner.offset_pose(place, up * guard_height)
     below = planner.offset_pose(place, -up * overshoot)
-    retreat_goal = planner.offset_pose(below, [0.0, 0.0, -approach], local=True)
 
     # reachability of every goal first: an unreachable goal fails before any path is planned
     planner.detach()
@@ -210,6 +250,13 @@ def _pick_and_place(
         if isinstance(found, PlanningFailure):
             return PlanningFailure(found.reason, name)
         configs[name] = found[:GOAL_ALTERNATIVES]
+    # a place configuration the hand can retreat from after the release: checked before any
+    # path is planned (a retreat into a neighbour used to fail only after all the rest planned)
+    exits = [p for p in configs["transfer"] if _has_retreat(planner, p, approach)]
+    if not exits:
+        reason = _retreat_line(planner, configs["transfer"][0], approach)
+        return PlanningFailure(f"no way out after the release: {reason.reason}", "retreat")
+    configs["transfer"] = exits
 
     # a grasp configuration whose straight approach and lift exist: both lines start from it,
     # so a configuration near a singularity on the way in or up is never chosen
@@ -282,11 +329,15 @@ def _pick_and_place(
     segments.append(Segment("release", hold(q, GRIPPER_TIME, dt), gripper=GRIPPER_OPEN))
     planner.detach()
 
-    back = _timed(planner, planner.plan_line(q, retreat_goal), "retreat", speed, dt)
+    back = plan_retreat(planner, q, approach, speed=speed, dt=dt)
     if isinstance(back, PlanningFailure):
         return back
     segments.append(Segment("retreat", back))
     return ObjectMotion(object_name, grasp, place, segments)
+
+
+def _has_retreat(planner: Planner, q: np.ndarray, distance: float) -> bool:
+    return not isinstance(_retreat_line(planner, q, distance), PlanningFailure)
 
 
 def _lines_from(

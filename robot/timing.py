@@ -24,7 +24,7 @@ PANDA_JOINTS = tuple(f"panda_joint{i}" for i in range(1, PANDA_DOF + 1))
 #: toppra enforces the limits at its grid points only; between them a sample may exceed them a
 #: little, so timing uses this fraction of the limits and checking uses the full limits.
 TIMING_MARGIN = 0.95
-_MAX_STEP = 0.02  # rad, largest joint step between densified waypoints
+MAX_STEP = 0.02  # rad, largest joint step between densified waypoints (time_path's default)
 _STRETCH_ROUNDS = 4  # re-stretches of a timed path on its own output samples
 
 
@@ -151,6 +151,7 @@ def time_path(
     speed: float = 1.0,
     dt: float = 0.01,
     margin: float = TIMING_MARGIN,
+    max_step: float = MAX_STEP,
 ) -> TimedTrajectory:
     """Time-parametrise a joint path with toppra and resample it at a fixed period.
 
@@ -160,6 +161,9 @@ def time_path(
         speed: Speed factor, ``0 < speed <= 1``.
         dt: Sample period of the result (s).
         margin: Fraction of the scaled limits that toppra times against.
+        max_step: The path is densified to waypoints at most this far apart (rad) before the
+            spline is fitted through them: the timed path strays from the straight edges by
+            about the square of this (a corner of an RRT path is cut the less, the smaller).
 
     Returns:
         A trajectory at rest at both ends, starting at ``path[0]`` and ending at ``path[-1]``.
@@ -176,7 +180,7 @@ def time_path(
     path = path[keep]
     if len(path) < 2:
         return hold(path[0], 0.0, dt)
-    dense = _densify(path, _MAX_STEP)
+    dense = _densify(path, max_step)
     ss = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))])
     lim = limits.scaled(speed)
     logging.getLogger("toppra").setLevel(logging.WARNING)

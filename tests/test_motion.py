@@ -13,6 +13,7 @@ from robot.motion import (
     check_trajectory,
     plan_pick_and_place,
     table_box,
+    time_checked,
     time_path,
 )
 from robot.trajectory import GRIPPER_OPEN, SEGMENTS, TimedTrajectory
@@ -178,9 +179,7 @@ def test_pick_and_place_segments(planner):
 
 def test_unreachable_place_fails_at_planning(planner):
     grasp = np.array([0.05, -0.15, 0.025, *DOWN])
-    out = plan_pick_and_place(
-        planner, Q0, grasp, [1.6, 0.0, 0.1, *DOWN], Obstacles([table_box()])
-    )
+    out = plan_pick_and_place(planner, Q0, grasp, [1.6, 0.0, 0.1, *DOWN], Obstacles([table_box()]))
     assert isinstance(out, PlanningFailure)
     assert out.stage == "planning" and out.segment == "transfer" and "reach" in out.reason
 
@@ -195,11 +194,24 @@ def test_obstacle_on_straight_path_is_avoided(planner):
     try:
         # the wall blocks the straight joint-space line between the two poses
         assert planner.first_collision(np.stack([qa, qb])) is not None
-        path = planner.plan_to_qpos(qa, qb)
-        # mplib's RRTConnect goes over the wall (a failure would have to say why)
-        assert not isinstance(path, PlanningFailure), path
-        assert planner.first_collision(path) is None
-        traj = time_path(path, planner.limits, speed=0.5)
+        # mplib's RRTConnect goes over the wall. It is not seeded, and about one plan in 15
+        # grazes the wall (its paths clip it, or their timed samples do), which the executor
+        # answers by planning again: so does the test, three times at most.
+        failures = []
+        for _ in range(3):
+            path = planner.plan_to_qpos(qa, qb)
+            if isinstance(path, PlanningFailure):
+                failures.append(path)
+                continue
+            assert planner.first_collision(path) is None
+            # timed, the spline through the path may cut a corner into the wall: time_checked
+            # re-times it on denser waypoints, and fails where its samples still collide
+            traj = time_checked(planner, path, speed=0.5)
+            if not isinstance(traj, PlanningFailure):
+                break
+            failures.append(traj)
+        else:
+            raise AssertionError(f"three plans over the wall failed: {failures}")
         assert check_trajectory(traj, planner.limits.scaled(0.5)) == []
         assert planner.first_collision(traj.qpos) is None
         assert max(planner.fk(q)[2] for q in traj.qpos) > 0.3  # it went over the wall
@@ -207,12 +219,14 @@ def test_obstacle_on_straight_path_is_avoided(planner):
         lid = BoxObstacle("lid", (0.4, 0.4, 0.02), (0.0, 0.25, 0.25, 1.0, 0.0, 0.0, 0.0))
         sides = [
             BoxObstacle(f"side{i}", sz, (*c, 1.0, 0.0, 0.0, 0.0))
-            for i, (sz, c) in enumerate([
-                ((0.4, 0.02, 0.25), (0.0, 0.45, 0.125)),
-                ((0.4, 0.02, 0.25), (0.0, 0.05, 0.125)),
-                ((0.02, 0.4, 0.25), (0.2, 0.25, 0.125)),
-                ((0.02, 0.4, 0.25), (-0.2, 0.25, 0.125)),
-            ])
+            for i, (sz, c) in enumerate(
+                [
+                    ((0.4, 0.02, 0.25), (0.0, 0.45, 0.125)),
+                    ((0.4, 0.02, 0.25), (0.0, 0.05, 0.125)),
+                    ((0.02, 0.4, 0.25), (0.2, 0.25, 0.125)),
+                    ((0.02, 0.4, 0.25), (-0.2, 0.25, 0.125)),
+                ]
+            )
         ]
         planner.set_obstacles(Obstacles([table_box(), lid, *sides]))
         out = planner.plan_to_pose(qa, b)
