@@ -57,12 +57,13 @@ def make_plan(task: str, folder: Path, num_envs: int, generations: int) -> dict:
     return load_plan(folder / "plan.json")
 
 
-def pin_to_cores(count: int) -> None:
-    """Run this process (and its threads) on ``count`` of the cores it may use."""
+def pin_to_cores(count: int, first: int = 0) -> None:
+    """Run this process (and its threads) on ``count`` of the cores it may use, from ``first``."""
     import torch
 
     allowed = sorted(os.sched_getaffinity(0))
-    os.sched_setaffinity(0, allowed[: max(1, count)])
+    first = min(max(0, first), len(allowed) - 1)
+    os.sched_setaffinity(0, allowed[first : first + max(1, count)])
     torch.set_num_threads(max(1, count))
 
 
@@ -81,6 +82,9 @@ def main() -> None:
     )
     parser.add_argument("--plans", type=Path, default=None, help="reuse / keep plans here")
     parser.add_argument("--cores", type=int, default=1, help="cores the executions run on")
+    parser.add_argument(
+        "--first-core", type=int, default=0, help="the first of them (two runs side by side)"
+    )
     parser.add_argument(
         "--perception-noise",
         default=None,
@@ -109,7 +113,7 @@ def main() -> None:
         else:
             with tempfile.TemporaryDirectory() as tmp:
                 plans[task] = make_plan(task, Path(tmp), args.num_envs, args.generations)
-    pin_to_cores(args.cores)
+    pin_to_cores(args.cores, args.first_core)
 
     runs, summary = [], {}
     for task in args.tasks:

@@ -467,7 +467,11 @@ class Executor:
             return self._failed(name, stage, reason, counts, planning, results), q
 
         for segment in motion.segments:
-            stopped = any(r.segment == "descent" and r.status == "stopped" for r in results)
+            stopped = any(
+                r.segment in ("pre_place", "descent") and r.status == "stopped" for r in results
+            )
+            if segment.name == "descent" and stopped:
+                continue  # the way down met its contact already (the object slid in the hand)
             if segment.name == "release" and stopped:
                 # Contact reached early: open the hand where the arm stopped.
                 segment = Segment("release", None, gripper=segment.gripper)
@@ -484,7 +488,10 @@ class Executor:
                 return self._back_out(planner, name, result, counts, planning, results)
             if not result.ok:
                 return failed(result.stage, result.reason)
-            if self.observes and segment.name == "descent":
+            down = segment.name == "descent" or (
+                segment.name == "pre_place" and result.status == "stopped"
+            )
+            if self.observes and down:
                 # Placement is judged where the hand lets go: the goal pose is a release pose
                 # (the plan may drop an object from above, as its simulation did).
                 offset = self.driver.object_pose(name)[:3] - goal[:3]

@@ -9,7 +9,8 @@ starting where the previous one ended, at rest at both ends:
 - ``lift``: straight up by ``lift``;
 - ``transfer``: RRT (or a straight joint-space line where one is free), carrying the held
   object, to the hover pose ``lift`` above the place pose;
-- ``pre_place``: straight down to ``guard_height`` above the place pose;
+- ``pre_place``: straight down to ``guard_height`` above the place pose, guarded like the
+  descent (an object that slid in the hand meets its support early: it is released there);
 - ``descent``: guarded, slow, straight down to ``overshoot`` below the place pose, so that a
   force guard stops it at contact;
 - ``release``: hold while the gripper opens;
@@ -144,26 +145,21 @@ def time_checked(
 def plan_retreat(
     planner: Planner, q, distance: float, *, speed: float = 0.5, dt: float = 0.01
 ) -> TimedTrajectory | PlanningFailure:
-    """A straight, collision-checked retreat of ``distance`` from ``q``.
+    """A straight, collision-checked retreat of ``distance`` back along the TCP's z axis from ``q``.
 
-    Back along the TCP's z axis (out of the grasp the way the hand came in) or, where that line
-    collides (a side grasp with a neighbour behind the hand), straight up. The executor uses it
-    after a guarded stop, when the planned retreat no longer starts where the arm is.
+    Out of the grasp the way the hand came in. The executor uses it after a guarded stop, when
+    the planned retreat no longer starts where the arm is. (Straight up instead, for a side
+    grasp, slid the open fingers up along a placed bottle and left the hand around its neck:
+    the next object's plans all started in collision.)
     """
     path = _retreat_line(planner, np.asarray(q, dtype=float), distance)
     return _timed(planner, path, "retreat", speed, dt)
 
 
 def _retreat_line(planner: Planner, q: np.ndarray, distance: float) -> np.ndarray | PlanningFailure:
-    """The retreat's joint path: back along the TCP's z, else straight up (see plan_retreat)."""
-    tcp = planner.fk(q)
-    back = planner.plan_line(q, planner.offset_pose(tcp, [0.0, 0.0, -distance], local=True))
-    if not isinstance(back, PlanningFailure):
-        return back
-    up = planner.plan_line(q, planner.offset_pose(tcp, [0.0, 0.0, distance]))
-    if not isinstance(up, PlanningFailure):
-        return up
-    return PlanningFailure(f"{back.reason}; straight up: {up.reason}", "retreat")
+    """The retreat's joint path (see :func:`plan_retreat`)."""
+    goal = planner.offset_pose(planner.fk(q), [0.0, 0.0, -distance], local=True)
+    return planner.plan_line(q, goal)
 
 
 def plan_pick_and_place(
@@ -251,7 +247,8 @@ def _pick_and_place(
             return PlanningFailure(found.reason, name)
         configs[name] = found[:GOAL_ALTERNATIVES]
     # a place configuration the hand can retreat from after the release: checked before any
-    # path is planned (a retreat into a neighbour used to fail only after all the rest planned)
+    # path is planned (a retreat into a neighbour used to fail only after all the rest planned,
+    # 0.4-0.5 s per grasp)
     exits = [p for p in configs["transfer"] if _has_retreat(planner, p, approach)]
     if not exits:
         reason = _retreat_line(planner, configs["transfer"][0], approach)
@@ -312,7 +309,8 @@ def _pick_and_place(
     pre = _timed(planner, planner.plan_line(q, guard, attached=carry), "pre_place", speed, dt)
     if isinstance(pre, PlanningFailure):
         return pre
-    segments.append(Segment("pre_place", pre))
+    # guarded too: an object that slid in the hand during the transfer meets its support early
+    segments.append(Segment("pre_place", pre, guarded=True, force_threshold=force_threshold))
     q = pre.qpos[-1]
 
     # the held object touches its support at the place pose: check the arm alone, and only down

@@ -345,3 +345,29 @@ def test_an_approach_stopped_by_a_misperceived_object_backs_out_and_tries_again(
     assert np.linalg.norm(box[:2] - np.array(START[:2])) < 0.02
     with pytest.raises(ValueError, match="grasp_attempts"):
         ExecuteConfig(grasp_attempts=0)
+
+
+def test_a_contact_on_the_way_down_releases_there(tmp_path):
+    """pre_place is guarded: where it stops (the object slid in the hand), the hand lets go."""
+    import dataclasses
+
+    from robot.drivers.sim import SimDriver
+    from robot.trajectory import TimedTrajectory
+
+    class StoppedHalfWayDown(SimDriver):
+        def execute(self, segment):
+            if segment.name != "pre_place":
+                return super().execute(segment)
+            traj, k = segment.trajectory, len(segment.trajectory.times) // 2
+            half = TimedTrajectory(traj.times[:k], traj.qpos[:k], traj.qvel[:k], traj.qacc[:k])
+            result = super().execute(dataclasses.replace(segment, trajectory=half))
+            return dataclasses.replace(result, status="stopped", reason="contact: 12.0 N > 10 N")
+
+    scene = box_scene(tmp_path)
+    report = Executor(scene, StoppedHalfWayDown(), log=None).run(plan_for(scene, GOAL))
+    (outcome,) = report.objects
+    names = [s["segment"] for s in outcome.segments]
+    assert "descent" not in names and names[-2:] == ["release", "retreat"], names
+    # let go 4 cm above the goal (half of the 8 cm down to the guard height): judged there
+    assert outcome.stage == "placement" and "released" in outcome.reason
+    assert outcome.release_offset[2] > 0.03

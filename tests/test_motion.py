@@ -166,7 +166,9 @@ def test_pick_and_place_segments(planner):
         assert_at_rest(tr)
         q_prev = tr.qpos[-1]
     by = {s.name: s for s in motion.segments}
-    assert by["descent"].guarded and sum(s.guarded for s in motion.segments) == 1
+    # the way down is guarded (the held object may have slid in the hand); the approach is
+    # guarded only when asked (approach_force), as the executor does
+    assert {s.name for s in motion.segments if s.guarded} == {"pre_place", "descent"}
     assert by["grasp"].gripper == 0.0 and by["release"].gripper == GRIPPER_OPEN
     assert_pose_close(planner.fk(by["approach"].trajectory.qpos[-1]), grasp)
     assert_pose_close(planner.fk(by["lift"].trajectory.qpos[-1]), grasp + [0, 0, 0.10, 0, 0, 0, 0])

@@ -157,8 +157,9 @@ def test_two_posed_views_are_fused(rendered):
     check_objects(seg, back, OBJECTS, frame=1)
     for fused, single in zip(seg.objects, one.objects):
         assert len(fused.points) > 1.3 * len(single.points)
-    assert all(normal_error_deg(p, f.camera_pose) < 0.5
-               for p, f in zip([POSE, POSE_BACK], seg.frames))
+    assert all(
+        normal_error_deg(p, f.camera_pose) < 0.5 for p, f in zip([POSE, POSE_BACK], seg.frames)
+    )
 
 
 def test_touching_objects_are_split_by_colour():
@@ -171,14 +172,20 @@ def test_touching_objects_are_split_by_colour():
 
 
 def test_small_and_flat_candidates_are_skipped_with_a_reason():
-    objects = [box([0.06, 0.06, 0.08], [-0.1, 0.0]), box([0.017, 0.017, 0.017], [0.12, 0.1]),
-               box([0.06, 0.06, 0.006], [0.12, -0.08]), box([0.12, 0.003, 0.05], [-0.05, 0.15])]
+    objects = [
+        box([0.06, 0.06, 0.08], [-0.1, 0.0]),
+        box([0.017, 0.017, 0.017], [0.12, 0.1]),
+        box([0.06, 0.06, 0.006], [0.12, -0.08]),
+        box([0.12, 0.003, 0.05], [-0.05, 0.15]),
+    ]
     shot = scene(objects, colors=[*COLORS, [0.3, 0.7, 0.35]])
     seg = make_segmenter("geometric").segment([shot.frame])
     check_objects(seg, shot, objects[:1])
     assert len(seg.skipped) == 3
-    small, flat, thin = (next(line for line in seg.skipped if why in line)
-                         for why in ("too small", "too flat", "too thin"))
+    small, flat, thin = (
+        next(line for line in seg.skipped if why in line)
+        for why in ("too small", "too flat", "too thin")
+    )
     assert "x=+0.120, y=+0.09" in small and "cm² seen" in small
     assert "x=+0.120, y=-0.08" in flat and "top 6 mm" in flat
     assert "x=-0.049, y=+0.149" in thin
@@ -201,8 +208,7 @@ def test_nothing_on_the_table_is_an_error():
 def test_posed_world_is_kept_but_moved_to_the_table_top(rendered):
     lift = np.eye(4)
     lift[2, 3] = 0.25  # the table top is at z = 0.25 in the given world
-    seg = make_segmenter("geometric").segment([replace(rendered.frame,
-                                                       camera_pose=lift @ POSE)])
+    seg = make_segmenter("geometric").segment([replace(rendered.frame, camera_pose=lift @ POSE)])
     assert np.allclose(seg.frames[0].camera_pose, POSE, atol=1e-3)
     tilt = np.eye(4)
     tilt[:3, :3] = trimesh.transformations.rotation_matrix(0.35, [1, 0, 0])[:3, :3]
@@ -239,8 +245,9 @@ def test_mask_files_label_image_and_names(rendered, tmp_path):
     labels = np.where(rendered.instance > 0, rendered.instance, 0).astype(np.uint8)
     cv2.imwrite(str(tmp_path / "labels.png"), labels)
     (tmp_path / "names.json").write_text(json.dumps(["red box", "blue can", "yellow box"]))
-    seg = make_segmenter("masks", path=tmp_path).segment([replace(rendered.frame,
-                                                                  camera_pose=None)])
+    seg = make_segmenter("masks", path=tmp_path).segment(
+        [replace(rendered.frame, camera_pose=None)]
+    )
     assert [o.label for o in seg.objects] == ["red box", "blue can", "yellow box"]
     for k, obj in enumerate(seg.objects, start=1):
         assert iou(obj.masks[0], rendered.instance == k) == 1.0
@@ -293,9 +300,14 @@ def test_nothing_optional_is_imported_with_the_package():
     folder = Path(package.__file__).parent
     for file in sorted(folder.glob("*.py")):
         tree = ast.parse(file.read_text())
-        top = [n for n in ast.walk(tree) if isinstance(n, (ast.Import, ast.ImportFrom))
-               and not any(isinstance(p, (ast.FunctionDef, ast.AsyncFunctionDef))
-                           for p in _parents(tree, n))]
+        top = [
+            n
+            for n in ast.walk(tree)
+            if isinstance(n, (ast.Import, ast.ImportFrom))
+            and not any(
+                isinstance(p, (ast.FunctionDef, ast.AsyncFunctionDef)) for p in _parents(tree, n)
+            )
+        ]
         names = {a.name for n in top if isinstance(n, ast.Import) for a in n.names}
         names |= {n.module for n in top if isinstance(n, ast.ImportFrom) and n.module}
         assert not {m.split(".")[0] for m in names} & {"sam2", "openai", "torch"}, file.name
@@ -341,8 +353,7 @@ def proposals_from(rendered):
 
 def test_select_regions_keeps_objects_and_drops_parts(rendered):
     fit = fit_table([rendered.frame])
-    regions, notes = select_regions(proposals_from(rendered), rendered.frame.valid,
-                                    fit.heights(0))
+    regions, notes = select_regions(proposals_from(rendered), rendered.frame.valid, fit.heights(0))
     assert len(regions) == 4  # objects 1 and 3, the two halves of 2; no table, part, sky
     assert sum(r.sum() for r in regions) == np.logical_or.reduce(regions).sum()  # disjoint
     assert "background" in " ".join(notes) or "on the table" in " ".join(notes)
@@ -353,8 +364,12 @@ def test_sam2_backend_with_fake_proposals_and_vlm(rendered):
     regions, _ = select_regions(proposals_from(rendered), rendered.frame.valid, fit.heights(0))
     which = [int(np.bincount(rendered.instance[r].clip(0)).argmax()) for r in regions]
     names = {1: "red box", 2: "blue can", 3: "yellow box"}
-    answer = {"objects": [{"name": names[k], "regions": [i + 1 for i, w in enumerate(which)
-                                                         if w == k]} for k in (3, 2, 1)]}
+    answer = {
+        "objects": [
+            {"name": names[k], "regions": [i + 1 for i, w in enumerate(which) if w == k]}
+            for k in (3, 2, 1)
+        ]
+    }
     seen = []
 
     def vlm(messages):
@@ -388,8 +403,7 @@ def test_sam2_backend_associates_objects_over_two_views(rendered):
             order = (1, 2, 3) if shot is rendered else (3, 1, 2)
             return [{"segmentation": shot.instance == k} for k in order]
 
-    seg = make_segmenter("sam2", mask_generator=Generator()).segment([rendered.frame,
-                                                                      back.frame])
+    seg = make_segmenter("sam2", mask_generator=Generator()).segment([rendered.frame, back.frame])
     assert len(seg.objects) == 3
     for k, obj in enumerate(seg.objects, start=1):
         assert iou(obj.masks[0], rendered.instance == k) == 1.0
@@ -397,16 +411,23 @@ def test_sam2_backend_associates_objects_over_two_views(rendered):
 
 
 def test_parse_vlm_answer():
-    groups, notes = parse_vlm_answer('Sure! {"objects": [{"name": "Mug ", "regions": [2, "1"]},'
-                                     ' {"name": "bowl", "regions": [1, 3]}]} Done.', 4)
+    groups, notes = parse_vlm_answer(
+        'Sure! {"objects": [{"name": "Mug ", "regions": [2, "1"]},'
+        ' {"name": "bowl", "regions": [1, 3]}]} Done.',
+        4,
+    )
     assert groups == [("Mug", [1, 0]), ("bowl", [2])]
     assert any("region 1 named twice" in n for n in notes)
     assert any("[4]" in n and "left out" in n for n in notes)
-    for text, match in [("no json here", "no JSON object"), ("[1, 2]", "no JSON object"),
-                        ('{"objects": [{"regions": [1]}]}', "name"),
-                        ('{"objects": [{"name": "x", "regions": [5]}]}', "1..4"),
-                        ('{"objects": [', "no JSON object"), ('{"objects": 3}', "expected"),
-                        ('{"objects": [{"name": "x", "regions": [1,}]}', "not valid JSON")]:
+    for text, match in [
+        ("no json here", "no JSON object"),
+        ("[1, 2]", "no JSON object"),
+        ('{"objects": [{"regions": [1]}]}', "name"),
+        ('{"objects": [{"name": "x", "regions": [5]}]}', "1..4"),
+        ('{"objects": [', "no JSON object"),
+        ('{"objects": 3}', "expected"),
+        ('{"objects": [{"name": "x", "regions": [1,}]}', "not valid JSON"),
+    ]:
         with pytest.raises(Real2SimError, match=match):
             parse_vlm_answer(text, 4)
 
@@ -426,14 +447,34 @@ def test_vlm_messages_number_every_region(rendered):
 YCB_SCENES = {
     # A big flat-faced box seen obliquely, a bottle, and a bowl whose floor is as low as the
     # table noise.
-    "three": ([("003_cracker_box", -0.12, 0.05, 20.0), ("006_mustard_bottle", 0.05, -0.05, 0.0),
-               ("024_bowl", 0.15, 0.12, 0.0)], (0.0, 0.03, 0.05), 0.75, 45.0),
+    "three": (
+        [
+            ("003_cracker_box", -0.12, 0.05, 20.0),
+            ("006_mustard_bottle", 0.05, -0.05, 0.0),
+            ("024_bowl", 0.15, 0.12, 0.0),
+        ],
+        (0.0, 0.03, 0.05),
+        0.75,
+        45.0,
+    ),
     # Four objects 1-2 cm apart (the box and the can are both red).
-    "close": ([("003_cracker_box", -0.07, 0.02, 0.3), ("006_mustard_bottle", 0.045, 0.0, 0.5),
-               ("005_tomato_soup_can", 0.0, -0.1, 0.0), ("004_sugar_box", 0.14, 0.06, 1.2)],
-              (0.0, 0.0, 0.06), 0.7, 40.0),
-    "pitcher_bowl": ([("019_pitcher_base", -0.08, 0.03, 0.35), ("024_bowl", 0.12, -0.02, 0.0)],
-                     (0.0, 0.0, 0.08), 0.8, 35.0),
+    "close": (
+        [
+            ("003_cracker_box", -0.07, 0.02, 0.3),
+            ("006_mustard_bottle", 0.045, 0.0, 0.5),
+            ("005_tomato_soup_can", 0.0, -0.1, 0.0),
+            ("004_sugar_box", 0.14, 0.06, 1.2),
+        ],
+        (0.0, 0.0, 0.06),
+        0.7,
+        40.0,
+    ),
+    "pitcher_bowl": (
+        [("019_pitcher_base", -0.08, 0.03, 0.35), ("024_bowl", 0.12, -0.02, 0.0)],
+        (0.0, 0.0, 0.08),
+        0.8,
+        35.0,
+    ),
 }
 
 
@@ -448,10 +489,12 @@ def ycb_shot():
     def shot(name, scale=1.0):
         if (name, scale) not in cache:
             placements, target, distance, elevation = YCB_SCENES[name]
-            camera = ys.orbit_camera(target, distance, elevation,
-                                     intrinsics=ys.d435_intrinsics(scale))
-            cache[name, scale] = ys.render_scene(ys.build_scene(placements), camera,
-                                                 DepthNoise(), rng=0)
+            camera = ys.orbit_camera(
+                target, distance, elevation, intrinsics=ys.d435_intrinsics(scale)
+            )
+            cache[name, scale] = ys.render_scene(
+                ys.build_scene(placements), camera, DepthNoise(), rng=0
+            )
         return cache[name, scale]
 
     return shot
@@ -469,9 +512,16 @@ def ycb_ious(seg, shot):
 # 0.994 0.995 0.977 0.992 (320 x 240); pitcher_bowl 0.998 0.998. Seeds 1-3 give the same to
 # within 0.01. Before the masks were noise-aware the cracker box fell apart into fragments, the
 # bottle lost its lower half and the bowl its floor (2 objects of 3 found, IoU <= 0.55).
-@pytest.mark.parametrize("name, scale, posed", [
-    ("three", 1.0, True), ("three", 1.0, False), ("close", 1.0, True), ("close", 0.5, False),
-    ("pitcher_bowl", 1.0, False)])
+@pytest.mark.parametrize(
+    "name, scale, posed",
+    [
+        ("three", 1.0, True),
+        ("three", 1.0, False),
+        ("close", 1.0, True),
+        ("close", 0.5, False),
+        ("pitcher_bowl", 1.0, False),
+    ],
+)
 def test_geometric_on_noisy_ycb_scenes(ycb_shot, name, scale, posed):
     shot = ycb_shot(name, scale)
     frame = shot.noisy if posed else replace(shot.noisy, camera_pose=None)
@@ -494,8 +544,7 @@ def test_depth_edges_ignore_noise_and_grazing_planes_but_find_jumps():
     step = np.where(np.arange(k.width) < 160, 0.7, 0.75) * np.ones((k.height, 1))
     for depth in (plane, step):
         noisy = depth * (1.0 + rng.normal(0.0, 0.0025, depth.shape))  # 1.5 footprints
-        frame = RGBDFrame(np.zeros((k.height, k.width, 3), np.uint8), noisy.astype(np.float32),
-                          k)
+        frame = RGBDFrame(np.zeros((k.height, k.width, 3), np.uint8), noisy.astype(np.float32), k)
         assert depth_noise(frame) == pytest.approx(1.5 * np.sqrt(6.0), rel=0.1)
         edges = depth_edges(frame, 4.0)
         if depth is plane:
@@ -515,8 +564,9 @@ def test_geometric_on_real_arc2017_frame():
     assert 0.4 < np.nanmedian(depth) < 1.0 and np.isnan(depth).any()
     k = np.asarray(data["camera_info"]["K"]).reshape(3, 3)
     h, w = depth.shape
-    frame = RGBDFrame(data["rgb"], depth, Intrinsics(k[0, 0], k[1, 1], k[0, 2], k[1, 2], w, h),
-                      name="arc2017")
+    frame = RGBDFrame(
+        data["rgb"], depth, Intrinsics(k[0, 0], k[1, 1], k[0, 2], k[1, 2], w, h), name="arc2017"
+    )
     seg = make_segmenter("geometric").segment([frame])
     # The camera looks down on the tote floor from about 0.62 m.
     assert seg.frames[0].camera_pose[2, 3] == pytest.approx(0.62, abs=0.02)
