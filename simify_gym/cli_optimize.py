@@ -74,6 +74,13 @@ def add_commands(sub) -> None:
     ev.add_argument("--seed", type=int, default=12345)
     ev.add_argument("--sim-backend", default="auto", choices=["auto", "cpu", "gpu"])
     ev.add_argument("--out", default=None, help="write the scores as JSON here")
+    ev.add_argument(
+        "--placement-noise",
+        default=None,
+        metavar="POS_STD,ROT_STD",
+        help="score under this placement noise (m, rad per axis) instead of the plan's, e.g. an"
+        " arm's measured precision",
+    )
     ev.set_defaults(func=cmd_evaluate)
 
 
@@ -293,6 +300,20 @@ def cmd_evaluate(args) -> int:
 
     if args.repeats <= 0 or args.num_envs <= 0:
         raise SystemExit("simify: --repeats and --num-envs must be positive")
+    noise = {}
+    if args.placement_noise is not None:
+        try:
+            pos, rot = (float(v) for v in args.placement_noise.split(","))
+        except ValueError:
+            raise SystemExit(
+                f"simify: --placement-noise must be POS_STD,ROT_STD (m, rad), got"
+                f" {args.placement_noise!r}"
+            ) from None
+        if not (pos >= 0 and rot >= 0):
+            raise SystemExit(
+                f"simify: --placement-noise stds must be >= 0, got {args.placement_noise!r}"
+            )
+        noise = {"placement_noise": pos, "rotation_noise": rot}
     try:
         plan = load_plan(args.plan)
     except PlanError as exc:
@@ -312,6 +333,7 @@ def cmd_evaluate(args) -> int:
         # search (a robot's force-guarded descent does the same); any other plan replays its
         # absolute goal poses.
         height_mode="drop" if plan["height_mode"] == "drop" and "action" in plan else "absolute",
+        **noise,
     )
     try:
         check_plan_scene(plan, env.scene_spec, args.plan)
@@ -335,6 +357,10 @@ def cmd_evaluate(args) -> int:
         "reward_std": float(np.nanstd(rewards)),
         "expected_task_score": plan["expected"]["task_score_mean"],
         "height_mode": env.height_mode,
+        "placement_noise": {
+            "position_std": env.placement_noise,
+            "rotation_std": env.rotation_noise,
+        },
         "seconds": round(seconds, 2),
     }
     print(

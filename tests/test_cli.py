@@ -75,6 +75,7 @@ def test_optimize_then_evaluate_end_to_end(tmp_path, capsys):
     assert main([*evaluate, "--processes", "1", "--out", str(result)]) == 0
     summary = json.loads(result.read_text())
     assert summary["repeats"] == 16 and 0 <= summary["task_score_mean"] <= 100
+    assert summary["placement_noise"] == {"position_std": 0.01, "rotation_std": 0.02}
     # Resume a finished run: it re-validates and writes the plan again.
     assert main([*args, "--resume"]) == 0
 
@@ -91,7 +92,18 @@ def test_optimize_takes_the_task_config_and_evaluate_replays_a_drop_plan(tmp_pat
     result = tmp_path / "eval.json"
     evaluate = ["evaluate", str(out / "plan.json"), "--repeats", "4", "--num-envs", "4"]
     assert main([*evaluate, "--processes", "1", "--out", str(result)]) == 0
-    assert json.loads(result.read_text())["height_mode"] == "drop"
+    summary = json.loads(result.read_text())
+    assert summary["height_mode"] == "drop"
+    # scored under another noise (an arm's precision): the env is built with it
+    quiet = tmp_path / "quiet.json"
+    assert (
+        main([*evaluate, "--processes", "1", "--placement-noise", "0,0", "--out", str(quiet)]) == 0
+    )
+    exact = json.loads(quiet.read_text())
+    assert exact["placement_noise"] == {"position_std": 0.0, "rotation_std": 0.0}
+    for bad in ("1cm", "0.01", "-1,0"):
+        with pytest.raises(SystemExit, match="placement-noise"):
+            main([*evaluate, f"--placement-noise={bad}"])
     absolute = tmp_path / "abs"
     assert main([*args, "--height-mode", "absolute", "--out", str(absolute), "--quiet"]) == 0
     assert json.loads((absolute / "plan.json").read_text())["height_mode"] == "absolute"
