@@ -425,6 +425,7 @@ class Executor:
         planner.set_obstacles(obstacles)  # the reachability checks see this object's world
         reach = SeededReach(planner.ik, READY)
         ranked = self._rank(free, reach, pick, goal)
+        held_points = mesh_points(obj.visual, pick, spacing=0.01)  # the approach avoids it
         motion, failure, grasp = None, "no collision-free, reachable grasp", None
         tried, failures = 0, []
         for grasp in itertools.islice(ranked, cfg.grasps_to_try):
@@ -438,9 +439,11 @@ class Executor:
                 obstacles,
                 speed=cfg.speed,
                 held_object=_held_box(obj, pick),
+                held_points=held_points,
                 object_name=name,
                 ik_seeds=[*reach.solutions(4), READY],
                 approach_force=cfg.approach_force,
+                via=READY,
             )
             if isinstance(result, ObjectMotion):
                 motion = result

@@ -173,6 +173,7 @@ def plan_pick_and_place(
     approach: float = 0.08,
     speed: float = 0.5,
     held_object: BoxObstacle | None = None,
+    held_points: np.ndarray | None = None,
     object_name: str = "object",
     guard_height: float = 0.02,
     overshoot: float = 0.01,
@@ -181,6 +182,7 @@ def plan_pick_and_place(
     dt: float = 0.01,
     ik_seeds: Sequence[np.ndarray] = (),
     approach_force: float | None = None,
+    via: np.ndarray | None = None,
 ) -> ObjectMotion | PlanningFailure:
     """Plan, time and check the eight segments of one pick-and-place.
 
@@ -193,6 +195,9 @@ def plan_pick_and_place(
         lift: Height of the lift and of the hover above the place pose (m).
         approach: Pre-grasp distance and retreat distance along the TCP's z axis (m).
         speed: Speed factor of every segment but the descent (0 < speed <= 1).
+        held_points: ``(P, 3)`` the picked object's surface points at the pick (world): the
+            obstacle the approach to the pre-grasp avoids, in place of ``held_object``'s box
+            (a bottle's box fills the space around its neck that a neck grasp reaches into).
         held_object: The picked object's box at the pick (world): an obstacle for the approach,
             attached to the hand from the transfer on. None plans without it.
         object_name: Name recorded in the result.
@@ -205,6 +210,8 @@ def plan_pick_and_place(
             reachability test found); the arm's configuration is always tried first.
         approach_force: Guard the approach: stop it when the contact force on the hand passes
             this (N), as a finger landing on a misperceived object does. None: unguarded.
+        via: A hub configuration the free-space paths may detour through before RRTConnect is
+            tried (:meth:`Planner.plan_to_qpos`), e.g. the ready pose.
 
     Returns:
         The motion, or the failure (stage ``"planning"``, the segment and the reason); on a
@@ -214,8 +221,8 @@ def plan_pick_and_place(
     try:
         return _pick_and_place(
             planner, q_start, grasp_pose_world, place_pose_world, obstacles, lift, approach,
-            speed, held_object, object_name, guard_height, overshoot, descent_speed,
-            force_threshold, dt, ik_seeds, approach_force,
+            speed, held_object, held_points, object_name, guard_height, overshoot, descent_speed,
+            force_threshold, dt, ik_seeds, approach_force, via,
         )  # fmt: skip
     finally:
         planner.detach()
@@ -224,8 +231,9 @@ def plan_pick_and_place(
 
 def _pick_and_place(
     planner, q_start, grasp_pose_world, place_pose_world, obstacles, lift, approach, speed,
-    held_object, object_name, guard_height, overshoot, descent_speed, force_threshold, dt,
-    ik_seeds, approach_force=None,
+    held_object, held_points, object_name, guard_height, overshoot, descent_speed,
+    force_threshold, dt,
+    ik_seeds, approach_force=None, via=None,
 ) -> ObjectMotion | PlanningFailure:  # fmt: skip
     """:func:`plan_pick_and_place` without restoring the planner's world."""
     grasp = np.asarray(grasp_pose_world, dtype=float)
@@ -263,13 +271,19 @@ def _pick_and_place(
         return lines
     into_path, lift_path = lines[0][::-1], lines[1]
 
-    planner.set_obstacles(
-        Obstacles([*obstacles.boxes, held_object], obstacles.points, obstacles.point_radius)
-        if held_object is not None
-        else obstacles
-    )
+    if held_points is not None:
+        cloud = (
+            held_points if obstacles.points is None else np.vstack([obstacles.points, held_points])
+        )
+        planner.set_obstacles(Obstacles(obstacles.boxes, cloud, obstacles.point_radius))
+    elif held_object is not None:
+        boxes = [*obstacles.boxes, held_object]
+        planner.set_obstacles(Obstacles(boxes, obstacles.points, obstacles.point_radius))
+    else:
+        planner.set_obstacles(obstacles)
     segments: list[Segment] = []
-    to_pre = _timed(planner, planner.plan_to_qpos(q0, into_path[0]), "approach", speed, dt, False)
+    to_pre = planner.plan_to_qpos(q0, into_path[0], via=via)
+    to_pre = _timed(planner, to_pre, "approach", speed, dt, False)
     if isinstance(to_pre, PlanningFailure):
         return to_pre
     planner.set_obstacles(obstacles)
@@ -299,7 +313,7 @@ def _pick_and_place(
     if not hovers:
         reason = f"no straight way down to the place pose: {ups[0].reason}"
         return PlanningFailure(reason, "transfer")
-    to_hover = planner.plan_to_qpos(q, np.stack(hovers), attached=carry)
+    to_hover = planner.plan_to_qpos(q, np.stack(hovers), attached=carry, via=via)
     transfer = _timed(planner, to_hover, "transfer", speed, dt, carry)
     if isinstance(transfer, PlanningFailure):
         return transfer

@@ -342,7 +342,7 @@ class Planner:
 
     # -- paths ------------------------------------------------------------------------------
     def plan_to_qpos(
-        self, q_start, q_goal, *, attached: bool = False
+        self, q_start, q_goal, *, attached: bool = False, via=None
     ) -> np.ndarray | PlanningFailure:
         """A collision-free path ``(N, 7)`` from a configuration to a goal one, or the failure.
 
@@ -355,6 +355,9 @@ class Planner:
             q_goal: ``(7,)`` goal configuration, or ``(K, 7)`` alternatives (e.g. IK solutions of
                 one pose, preferred first): the path ends at whichever it reaches.
             attached: Include the attached box in the checks.
+            via: ``(7,)`` a hub configuration (e.g. the ready pose): before RRTConnect, the two
+                straight lines through it are tried (RRTConnect can spend its whole time limit
+                failing where a detour through the hub is free).
         """
         q0 = np.asarray(q_start, float)[:PANDA_DOF]
         goals = np.atleast_2d(np.asarray(q_goal, float))[:, :PANDA_DOF]
@@ -370,6 +373,12 @@ class Planner:
                 return np.stack([q0, goal])
             if self.first_collision(np.stack([q0, goal]), attached=attached) is None:
                 return np.stack([q0, goal])
+        if via is not None:
+            hub = np.asarray(via, float)[:PANDA_DOF]
+            for goal in free:
+                detour = np.stack([q0, hub, goal])
+                if self.first_collision(detour, attached=attached) is None:
+                    return detour
         reason = ""
         for _ in range(self.rrt_attempts):
             self._flags(attached)
