@@ -58,6 +58,9 @@ class ExecuteConfig:
         speed: Speed factor of every motion (0 < speed <= 1).
         grasp_samples: Contact samples per object for the grasp sampler.
         grasps_to_try: Reachable grasps handed to the planner, best first, per object.
+        planning_budget: Seconds the planner may spend on one attempt's grasps (ranking
+            included) before no further grasp is handed to it (a grasp that fails on a
+            straight line costs about 0.1 s, one whose RRT never connects about 1 s).
         rank_pool: Test at most this many of the best collision-free grasps for reachability
             (None: all).
         place_tolerance: An object released farther than this from its goal (m) failed at
@@ -84,7 +87,8 @@ class ExecuteConfig:
 
     speed: float = 0.5
     grasp_samples: int = 400
-    grasps_to_try: int = 8
+    grasps_to_try: int = 16
+    planning_budget: float = 4.0
     rank_pool: int | None = None
     place_tolerance: float = 0.03
     settle_time: float = 1.0
@@ -428,7 +432,11 @@ class Executor:
         held_points = mesh_points(obj.visual, pick, spacing=0.01)  # the approach avoids it
         motion, failure, grasp = None, "no collision-free, reachable grasp", None
         tried, failures = 0, []
+        t_plan = time.perf_counter()
         for grasp in itertools.islice(ranked, cfg.grasps_to_try):
+            if tried and time.perf_counter() - t_plan > cfg.planning_budget:
+                failure += f" (then the {cfg.planning_budget:g} s planning budget ran out)"
+                break
             tried += 1
             tic = time.perf_counter()
             result = plan_pick_and_place(

@@ -371,3 +371,25 @@ def test_a_contact_on_the_way_down_releases_there(tmp_path):
     # let go 4 cm above the goal (half of the 8 cm down to the guard height): judged there
     assert outcome.stage == "placement" and "released" in outcome.reason
     assert outcome.release_offset[2] > 0.03
+
+
+def test_grasps_stop_when_the_planning_budget_is_spent(tmp_path, monkeypatch):
+    import time
+
+    import robot.executor as executor_module
+    from robot.executor import ExecuteConfig
+    from robot.planning import PlanningFailure
+
+    def slow_failure(*args, **kwargs):
+        time.sleep(0.05)
+        return PlanningFailure("RRTConnect found no collision-free path", "approach")
+
+    monkeypatch.setattr(executor_module, "plan_pick_and_place", slow_failure)
+    scene = box_scene(tmp_path)
+    driver = make_driver("dry-run", path=tmp_path / "traj.json")
+    config = ExecuteConfig(planning_budget=0.12, grasps_to_try=16)
+    (outcome,) = Executor(scene, driver, config=config, log=None).run(plan_for(scene, GOAL)).objects
+    assert outcome.stage == "planning" and "planning budget ran out" in outcome.reason
+    sampled, free, tried = outcome.grasps
+    assert free > 16 and 2 <= tried <= 4  # about 0.12 s / 0.05 s of them, not 16
+    assert len(outcome.planning_failures) == tried
