@@ -78,8 +78,10 @@ def _action(env, genes: dict[str, list[float]]) -> np.ndarray:
     if sorted(names) != sorted(genes):
         raise ValueError(f"the reference places {sorted(genes)}, the scene has {sorted(names)}")
     action = np.concatenate([genes[name] for name in names]).astype(np.float64)
-    if action.size != env.codec.dim or np.abs(action).max() > 1.0 + 1e-9 or not all(
-        math.isfinite(v) for v in action
+    if (
+        action.size != env.codec.dim
+        or np.abs(action).max() > 1.0 + 1e-9
+        or not all(math.isfinite(v) for v in action)
     ):
         raise ValueError(f"bad reference action {action}")
     return action

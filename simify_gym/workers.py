@@ -88,7 +88,7 @@ class WorkerPool:
                     f"simify worker {i} exited before it was ready (exit code {code}). Worker "
                     "processes start with 'spawn' and import the main script again: a script "
                     "that builds an env with num_workers > 1 must do so under "
-                    "`if __name__ == \"__main__\":`"
+                    '`if __name__ == "__main__":`'
                 ) from None
             if status != "ready":
                 self.close()

@@ -82,8 +82,14 @@ def make_segmenter(name: str, **config) -> Segmenter:
             f"segmentation backend {name!r}: unknown option(s) {', '.join(unknown)}; "
             f"options: {', '.join(known)}"
         )
-    missing = [n for n, p in params.items() if n != "self" and p.default is p.empty
-               and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD) and n not in config]
+    missing = [
+        n
+        for n, p in params.items()
+        if n != "self"
+        and p.default is p.empty
+        and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)
+        and n not in config
+    ]
     if missing:
         raise ValueError(f"segmentation backend {name!r} needs option(s) {', '.join(missing)}")
     return cls(**config)
@@ -178,13 +184,16 @@ def check_frames(frames: Sequence[RGBDFrame]) -> list[RGBDFrame]:
         k = frame.intrinsics
         if frame.depth.shape != (k.height, k.width):
             raise Real2SimError(
-                frame.name, "depth", f"depth is {frame.depth.shape[1]}x{frame.depth.shape[0]} "
-                f"but the intrinsics say {k.width}x{k.height}"
+                frame.name,
+                "depth",
+                f"depth is {frame.depth.shape[1]}x{frame.depth.shape[0]} "
+                f"but the intrinsics say {k.width}x{k.height}",
             )
         if frame.rgb.shape != (k.height, k.width, 3):
             raise Real2SimError(
-                frame.name, "rgb", f"colour image has shape {frame.rgb.shape}, "
-                f"depth has {frame.depth.shape}"
+                frame.name,
+                "rgb",
+                f"colour image has shape {frame.rgb.shape}, depth has {frame.depth.shape}",
             )
         if not frame.valid.any():
             raise Real2SimError(frame.name, "depth", "no valid depth pixel")
@@ -270,7 +279,8 @@ def fit_table(
     share = inliers.mean()
     if inliers.sum() < settings.min_points or share < settings.min_fraction:
         raise Real2SimError(
-            frames[0].name, "depth",
+            frames[0].name,
+            "depth",
             f"no table plane found: the largest plane holds {100 * share:.0f}% of the valid "
             f"points ({inliers.sum()}), fewer than min_fraction={settings.min_fraction:.0%}",
         )
@@ -285,7 +295,8 @@ def fit_table(
         tilt = float(np.degrees(np.arccos(np.clip(normal[2], -1.0, 1.0))))
         if tilt > settings.max_tilt_deg:
             raise Real2SimError(
-                frames[0].name, "camera_pose",
+                frames[0].name,
+                "camera_pose",
                 f"the table plane is tilted {tilt:.1f} degrees from the xy plane of the camera "
                 f"poses' world (max_tilt_deg={settings.max_tilt_deg:g}): give poses in a z-up "
                 "world, or none",
@@ -344,8 +355,9 @@ def observations(
                 f"table (< min_points={min_points})"
             )
             continue
-        colors = np.concatenate([f.rgb[k].astype(np.float64) / 255.0 for f, k in
-                                 zip(fit.frames, keep)])
+        colors = np.concatenate(
+            [f.rgb[k].astype(np.float64) / 255.0 for f, k in zip(fit.frames, keep)]
+        )
         objects.append(ObjectObservation(0, pts, colors, masks, names.get(label)))
     return number_objects(objects), skipped
 
@@ -385,6 +397,9 @@ def segmentation(
         why = why or "nothing stands above the table plane"
         raise Real2SimError(fit.frames[0].name, "depth", f"no object found above the table: {why}")
     return Segmentation(
-        frames=fit.frames, table_extent=fit.table_extent(), objects=objects,
-        skipped=list(skipped), backend=backend,
+        frames=fit.frames,
+        table_extent=fit.table_extent(),
+        objects=objects,
+        skipped=list(skipped),
+        backend=backend,
     )

@@ -117,14 +117,22 @@ class GeometricSegmenter(Segmenter):
 
     def segment(self, frames: Sequence[RGBDFrame]) -> Segmentation:
         """See :meth:`Segmenter.segment`."""
-        fit = fit_table(frames, TableSettings(self.plane_distance, self.min_table_fraction,
-                                              max_tilt_deg=self.max_tilt_deg))
+        fit = fit_table(
+            frames,
+            TableSettings(
+                self.plane_distance, self.min_table_fraction, max_tilt_deg=self.max_tilt_deg
+            ),
+        )
         noise = [depth_noise(f) for f in fit.frames]
         above, cut, notes = self._above(fit, noise)
         pts = np.concatenate([p[a] for p, a in zip(fit.points, above)])
         rgb = np.concatenate([f.rgb[a] for f, a in zip(fit.frames, above)]) / 255.0
-        area = np.concatenate([f.depth[a].astype(np.float64) ** 2 / (f.intrinsics.fx *
-                               f.intrinsics.fy) for f, a in zip(fit.frames, above)])
+        area = np.concatenate(
+            [
+                f.depth[a].astype(np.float64) ** 2 / (f.intrinsics.fx * f.intrinsics.fy)
+                for f, a in zip(fit.frames, above)
+            ]
+        )
         if len(pts) == 0:
             return segmentation(fit, [], notes, self.name)
         spread = max(self.eps_pixels, self.eps_sigmas * max(noise) / np.sqrt(6.0))
@@ -133,36 +141,53 @@ class GeometricSegmenter(Segmenter):
         clusters = self._clusters(pts, area, eps, links)
         kept = [c for c in clusters if not c.reason]
         if self.split_colors:
-            kept = [_Cluster(c.index[part]) for c in kept for part in
-                    split_by_color(pts[c.index], rgb[c.index], eps, self.min_color_distance,
-                                   self.min_points)]
+            kept = [
+                _Cluster(c.index[part])
+                for c in kept
+                for part in split_by_color(
+                    pts[c.index], rgb[c.index], eps, self.min_color_distance, self.min_points
+                )
+            ]
         grow = max(1.5e-3, 2.0 * fit.noise)
         labels = [
-            refine_labels(lab, f, fit.heights(i), grow, self.grow_pixels,
-                          max(self.edge_ratio or 4.0, self.link_sigmas * n / np.sqrt(3.0)),
-                          table_color=f.rgb[t].mean(axis=0)
-                          if self.fill_enclosed and t.any() else None)
-            for i, (lab, f, n, t) in enumerate(zip(_label_images(fit, above, cut, pts, kept, eps),
-                                                   fit.frames, noise, fit.table))]
+            refine_labels(
+                lab,
+                f,
+                fit.heights(i),
+                grow,
+                self.grow_pixels,
+                max(self.edge_ratio or 4.0, self.link_sigmas * n / np.sqrt(3.0)),
+                table_color=f.rgb[t].mean(axis=0) if self.fill_enclosed and t.any() else None,
+            )
+            for i, (lab, f, n, t) in enumerate(
+                zip(_label_images(fit, above, cut, pts, kept, eps), fit.frames, noise, fit.table)
+            )
+        ]
         objects, small = observations(fit, labels, min_height=grow, min_points=self.min_points)
         offset = centre_on_objects(fit, objects)
         specks = [c for c in clusters if c.reason and len(c.index) < self.min_points]
         skipped = [
             "candidate near x={:+.3f}, y={:+.3f} m: {}".format(
-                *(pts[c.index, :2].mean(axis=0) - offset), c.reason)
-            for c in clusters if c.reason and len(c.index) >= self.min_points
+                *(pts[c.index, :2].mean(axis=0) - offset), c.reason
+            )
+            for c in clusters
+            if c.reason and len(c.index) >= self.min_points
         ]
         if specks:
-            skipped.append(f"{len(specks)} specks of fewer than min_points={self.min_points} "
-                           "points: ignored")
+            skipped.append(
+                f"{len(specks)} specks of fewer than min_points={self.min_points} points: ignored"
+            )
         return segmentation(fit, objects, skipped + small + notes, self.name)
 
-    def _above(self, fit: TableFit, noise: list[float]
-               ) -> tuple[list[np.ndarray], list[np.ndarray], list[str]]:
+    def _above(
+        self, fit: TableFit, noise: list[float]
+    ) -> tuple[list[np.ndarray], list[np.ndarray], list[str]]:
         """Per frame, the pixels to cluster and those cut at depth jumps; notes for the user."""
         threshold = max(self.min_height, self.height_sigmas * fit.noise)
-        above = [f.valid & (np.nan_to_num(fit.heights(i), nan=-1.0) > threshold)
-                 for i, f in enumerate(fit.frames)]
+        above = [
+            f.valid & (np.nan_to_num(fit.heights(i), nan=-1.0) > threshold)
+            for i, f in enumerate(fit.frames)
+        ]
         notes = []
         if self.only_over_table:
             outside = 0
@@ -171,12 +196,16 @@ class GeometricSegmenter(Segmenter):
                 outside += int((~over).sum())
                 a[a] = over
             if outside >= self.min_points:
-                notes.append(f"{outside} points above the table plane but outside the table's "
-                             "outline: ignored")
+                notes.append(
+                    f"{outside} points above the table plane but outside the table's "
+                    "outline: ignored"
+                )
         cut = [np.zeros_like(a) for a in above]
         if self.edge_ratio:
-            cut = [a & depth_edges(f, self.edge_ratio, self.edge_sigmas, n)
-                   for a, f, n in zip(above, fit.frames, noise)]
+            cut = [
+                a & depth_edges(f, self.edge_ratio, self.edge_sigmas, n)
+                for a, f, n in zip(above, fit.frames, noise)
+            ]
             above = [a & ~c for a, c in zip(above, cut)]
         return above, cut, notes
 
@@ -186,8 +215,9 @@ class GeometricSegmenter(Segmenter):
         sizes = [f.depth[a] / f.intrinsics.fx for f, a in zip(fit.frames, above) if a.any()]
         return float(np.median(np.concatenate(sizes)))
 
-    def _clusters(self, pts: np.ndarray, area: np.ndarray, eps: float,
-                  links: np.ndarray | None = None) -> list[_Cluster]:
+    def _clusters(
+        self, pts: np.ndarray, area: np.ndarray, eps: float, links: np.ndarray | None = None
+    ) -> list[_Cluster]:
         """DBSCAN over voxel centres (voxel eps / 2), joined along the image links; fragments
         join the cluster they touch.
 
@@ -236,8 +266,7 @@ class GeometricSegmenter(Segmenter):
         if len(pts) < self.min_points:
             return f"too small: {len(pts)} points (< min_points={self.min_points})"
         if area < self.min_area:
-            return (f"too small: {1e4 * area:.1f} cm² seen (< min_area="
-                    f"{1e4 * self.min_area:g} cm²)")
+            return f"too small: {1e4 * area:.1f} cm² seen (< min_area={1e4 * self.min_area:g} cm²)"
         lo, hi = np.percentile(pts, [2.0, 98.0], axis=0)
         extent = float(np.max(hi - lo))
         if extent < self.min_extent:
@@ -249,15 +278,23 @@ class GeometricSegmenter(Segmenter):
         if length > self.max_extent:
             return f"too large: {length:.2f} m long (> max_extent={self.max_extent:g} m)"
         if hi[2] < self.min_thickness:
-            return (f"too flat: top {1000 * hi[2]:.0f} mm above the table "
-                    f"(< min_thickness={self.min_thickness:g} m)")
+            return (
+                f"too flat: top {1000 * hi[2]:.0f} mm above the table "
+                f"(< min_thickness={self.min_thickness:g} m)"
+            )
         if width < self.min_width:
             return f"too thin: {1000 * width:.0f} mm wide (< min_width={self.min_width:g} m)"
         return ""
 
 
-def image_links(frames: Sequence[RGBDFrame], above: list[np.ndarray], noise: list[float],
-                ratio: float | None, sigmas: float, gap: int = 2) -> np.ndarray:
+def image_links(
+    frames: Sequence[RGBDFrame],
+    above: list[np.ndarray],
+    noise: list[float],
+    ratio: float | None,
+    sigmas: float,
+    gap: int = 2,
+) -> np.ndarray:
     """Pairs of stacked above-table points that are neighbours in an image, depth continuous.
 
     Two 8-neighbours are linked when their depths differ by less than ``max(ratio, sigmas *
@@ -282,25 +319,31 @@ def image_links(frames: Sequence[RGBDFrame], above: list[np.ndarray], noise: lis
         invalid = ~frame.valid
         for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
             for k in range(1, gap + 2):
+
                 def view(image, j, k=k, dy=dy, dx=dx):  # pixels j steps along from the first
                     h, w = image.shape
                     oy, ox = k * dy, k * dx
-                    return image[j * dy:h - oy + j * dy,
-                                 max(0, -ox) + j * dx:w - max(0, ox) + j * dx]
+                    return image[
+                        j * dy : h - oy + j * dy, max(0, -ox) + j * dx : w - max(0, ox) + j * dx
+                    ]
 
                 p, q = view(index, 0), view(index, k)
                 dp, dq = view(depth, 0), view(depth, k)
                 with np.errstate(invalid="ignore"):
-                    ok = (p >= 0) & (q >= 0) & (
-                        np.abs(dp - dq) < limit * np.hypot(dy, dx) * np.minimum(dp, dq))
+                    ok = (
+                        (p >= 0)
+                        & (q >= 0)
+                        & (np.abs(dp - dq) < limit * np.hypot(dy, dx) * np.minimum(dp, dq))
+                    )
                 for j in range(1, k):
                     ok &= view(invalid, j)
                 out.append(np.stack([p[ok], q[ok]], axis=1))
     return np.concatenate(out)
 
 
-def _join_links(labels: np.ndarray, links: np.ndarray, share: float = 0.5,
-                least: int = 5, min_group: int = 30) -> np.ndarray:
+def _join_links(
+    labels: np.ndarray, links: np.ndarray, share: float = 0.5, least: int = 5, min_group: int = 30
+) -> np.ndarray:
     """Labels (-1 = noise) with the clusters joined that many links connect.
 
     First each group of noise points (connected by links) joins the cluster it has the most
@@ -327,10 +370,15 @@ def _join_links(labels: np.ndarray, links: np.ndarray, share: float = 0.5,
         noisy = np.where(a[one] < 0, links[one, 0], links[one, 1])
         target = np.where(a[one] < 0, b[one], a[one])
         groups, gi = np.unique(group[alone], return_inverse=True)
-        votes = coo_matrix((np.ones(len(noisy)), (np.searchsorted(groups, group[noisy]),
-                                                  target)), shape=(len(groups), count)).toarray()
-        best = np.where(votes.max(axis=1) > 0, votes.argmax(axis=1), -1) if count else \
-            np.full(len(groups), -1)
+        votes = coo_matrix(
+            (np.ones(len(noisy)), (np.searchsorted(groups, group[noisy]), target)),
+            shape=(len(groups), count),
+        ).toarray()
+        best = (
+            np.where(votes.max(axis=1) > 0, votes.argmax(axis=1), -1)
+            if count
+            else np.full(len(groups), -1)
+        )
         size = np.bincount(gi)
         fresh = (best < 0) & (size >= min_group)
         best[fresh] = count + np.arange(int(fresh.sum()))
@@ -338,14 +386,16 @@ def _join_links(labels: np.ndarray, links: np.ndarray, share: float = 0.5,
         a, b = labels[links[:, 0]], labels[links[:, 1]]
     while (count := int(labels.max()) + 1) > 0:  # join, count the links again, until stable
         between = (a >= 0) & (b >= 0) & (a != b)
-        pairs, n = np.unique(np.sort(np.stack([a[between], b[between]], axis=1), axis=1),
-                             axis=0, return_counts=True)
+        pairs, n = np.unique(
+            np.sort(np.stack([a[between], b[between]], axis=1), axis=1), axis=0, return_counts=True
+        )
         sizes = np.bincount(labels[labels >= 0], minlength=count)
         strong = pairs[n >= np.maximum(least, share * np.sqrt(sizes[pairs].min(axis=1)))]
         if len(strong) == 0:
             break
-        graph = coo_matrix((np.ones(len(strong)), (strong[:, 0], strong[:, 1])),
-                           shape=(count, count))
+        graph = coo_matrix(
+            (np.ones(len(strong)), (strong[:, 0], strong[:, 1])), shape=(count, count)
+        )
         _, comp = connected_components(graph, directed=False)
         labels = np.where(labels >= 0, comp[np.maximum(labels, 0)], -1)
         a, b = labels[links[:, 0]], labels[links[:, 1]]
@@ -364,8 +414,14 @@ def _groups(labels: np.ndarray) -> list[np.ndarray]:
     return [parts[k] for k in rank if sizes[k]]
 
 
-def _label_images(fit: TableFit, above: list[np.ndarray], cut: list[np.ndarray],
-                  pts: np.ndarray, kept: list[_Cluster], eps: float) -> list[np.ndarray]:
+def _label_images(
+    fit: TableFit,
+    above: list[np.ndarray],
+    cut: list[np.ndarray],
+    pts: np.ndarray,
+    kept: list[_Cluster],
+    eps: float,
+) -> list[np.ndarray]:
     """Per frame, the clusters' labels 1..K on their pixels.
 
     A pixel cut at a depth jump takes the label of the nearest clustered point within
@@ -379,7 +435,7 @@ def _label_images(fit: TableFit, above: list[np.ndarray], cut: list[np.ndarray],
     labels, start = [], 0
     for a, c, p in zip(above, cut, fit.points):
         lab = np.zeros(a.shape, dtype=np.int64)
-        lab[a] = flat[start:start + a.sum()]
+        lab[a] = flat[start : start + a.sum()]
         start += a.sum()
         if tree is not None and c.any():
             dist, near = tree.query(p[c], distance_upper_bound=2.0 * eps)
@@ -407,8 +463,9 @@ def depth_noise(frame: RGBDFrame) -> float:
     """
     depth = np.where(frame.valid, frame.depth, np.nan).astype(np.float64)
     with np.errstate(invalid="ignore"):
-        second = np.concatenate([np.abs(_second_difference(depth, axis)).ravel() / depth.ravel()
-                                 for axis in (0, 1)])
+        second = np.concatenate(
+            [np.abs(_second_difference(depth, axis)).ravel() / depth.ravel() for axis in (0, 1)]
+        )
     second = second[np.isfinite(second)]
     return 1.4826 * float(np.median(second)) * frame.intrinsics.fx if len(second) else 0.0
 
@@ -423,8 +480,9 @@ def _second_difference(depth: np.ndarray, axis: int) -> np.ndarray:
     return out
 
 
-def depth_edges(frame: RGBDFrame, ratio: float, sigmas: float = 6.0,
-                noise: float | None = None) -> np.ndarray:
+def depth_edges(
+    frame: RGBDFrame, ratio: float, sigmas: float = 6.0, noise: float | None = None
+) -> np.ndarray:
     """Pixels at a depth jump: their 3 x 3 neighbourhood spans more than ``ratio`` footprints.
 
     The threshold is ``max(ratio, sigmas * noise)`` footprints, where ``noise`` is the frame's
@@ -449,8 +507,11 @@ def depth_edges(frame: RGBDFrame, ratio: float, sigmas: float = 6.0,
     second = np.fmax(np.abs(_second_difference(depth, 0)), np.abs(_second_difference(depth, 1)))
     bend = ndimage.maximum_filter(np.nan_to_num(second, nan=0.0), footprint=footprint)
     span = high - low
-    return valid & (span > threshold * fill) & (
-        (bend > 0.5 * threshold * fill) | (span > 2.0 * threshold * fill))
+    return (
+        valid
+        & (span > threshold * fill)
+        & ((bend > 0.5 * threshold * fill) | (span > 2.0 * threshold * fill))
+    )
 
 
 def split_by_color(
@@ -494,7 +555,8 @@ def split_by_color(
     gap = float(np.linalg.norm(c1 - c0))
     proj = smooth @ ((c1 - c0) / max(gap, 1e-9))
     fisher = (proj[halves].mean() - proj[~halves].mean()) ** 2 / (
-        proj[halves].var() + proj[~halves].var() + 1e-9)
+        proj[halves].var() + proj[~halves].var() + 1e-9
+    )
     share = min(halves.mean(), 1.0 - halves.mean())
     same = np.where(valid, halves[np.minimum(nn, len(sub) - 1)] == halves[:, None], False)
     purity = float((same.sum(1) / valid.sum(1)).mean())
@@ -506,8 +568,17 @@ def split_by_color(
     full = halves[tree.query(pts, k=1)[1]]
     out = []
     for part in (np.flatnonzero(~full), np.flatnonzero(full)):
-        for sub_part in split_by_color(pts[part], colors[part], eps, min_distance,
-                                       min_points, min_share, min_fisher, min_purity, depth - 1):
+        for sub_part in split_by_color(
+            pts[part],
+            colors[part],
+            eps,
+            min_distance,
+            min_points,
+            min_share,
+            min_fisher,
+            min_purity,
+            depth - 1,
+        ):
             out.append(part[sub_part])
     return out
 
@@ -626,8 +697,14 @@ def refine_labels(
     return labels
 
 
-def _fill_enclosed(labels: np.ndarray, frame: RGBDFrame, heights: np.ndarray,
-                   grow_height: float, table_color: np.ndarray, share: float) -> np.ndarray:
+def _fill_enclosed(
+    labels: np.ndarray,
+    frame: RGBDFrame,
+    heights: np.ndarray,
+    grow_height: float,
+    table_color: np.ndarray,
+    share: float,
+) -> np.ndarray:
     """Give each unlabelled region that one label encloses to it, unless it looks like table.
 
     See :func:`refine_labels` (``table_color``, ``enclose_share``).
@@ -668,8 +745,9 @@ def _fill_enclosed(labels: np.ndarray, frame: RGBDFrame, heights: np.ndarray,
     height = np.asarray(ndimage.median(np.nan_to_num(heights, nan=-1.0), regions * seen, ids))
     owned = np.where(labels > 0, labels, 0)
     mine = np.stack([ndimage.mean(chroma[..., c], owned, best[ids]) for c in (0, 1)], 1)
-    fill = (height > grow_height) | (np.linalg.norm(colour - mine, axis=1)
-                                     < np.linalg.norm(colour - table, axis=1))
+    fill = (height > grow_height) | (
+        np.linalg.norm(colour - mine, axis=1) < np.linalg.norm(colour - table, axis=1)
+    )
     to = np.zeros(count + 1, dtype=labels.dtype)
     to[ids[fill]] = best[ids[fill]]
     target = to[regions] > 0
@@ -687,6 +765,7 @@ def _shift(image: np.ndarray, dy: int, dx: int, fill) -> np.ndarray:
     """``out[y, x] = image[y - dy, x - dx]``, ``fill`` where that lies outside the image."""
     h, w = image.shape
     out = np.full_like(image, fill)
-    out[max(dy, 0):h + min(dy, 0), max(dx, 0):w + min(dx, 0)] = \
-        image[max(-dy, 0):h + min(-dy, 0), max(-dx, 0):w + min(-dx, 0)]
+    out[max(dy, 0) : h + min(dy, 0), max(dx, 0) : w + min(dx, 0)] = image[
+        max(-dy, 0) : h + min(-dy, 0), max(-dx, 0) : w + min(-dx, 0)
+    ]
     return out

@@ -71,8 +71,9 @@ class MaskFileSegmenter(Segmenter):
             lab, found = read_masks(folder, frame.depth.shape)
             labels.append(lab)
             names = {**found, **names}
-        settings = TableSettings(self.plane_distance, self.min_table_fraction,
-                                 max_tilt_deg=self.max_tilt_deg)
+        settings = TableSettings(
+            self.plane_distance, self.min_table_fraction, max_tilt_deg=self.max_tilt_deg
+        )
         fit = fit_table(frames, settings, exclude=[lab > 0 for lab in labels])
         objects, skipped = observations(fit, labels, names, self.min_height, self.min_points)
         centre_on_objects(fit, objects)
@@ -111,8 +112,10 @@ def read_masks(folder: str | Path, shape: tuple[int, int]) -> tuple[np.ndarray, 
             values = np.unique(mask)
             if len(values) > 2 or (len(values) == 2 and values[0] != 0):
                 raise Real2SimError(
-                    file, "-", f"not a binary mask (values {values[:5].tolist()}...); "
-                    f"a label image must be named {LABELS_FILE}"
+                    file,
+                    "-",
+                    f"not a binary mask (values {values[:5].tolist()}...); "
+                    f"a label image must be named {LABELS_FILE}",
                 )
             if not mask.any():
                 raise Real2SimError(file, "-", "the mask is empty")
@@ -131,8 +134,10 @@ def _read_png(file: Path, shape: tuple[int, int]) -> np.ndarray:
         array = array[..., :3].max(axis=2) if array.shape[2] >= 3 else array[..., 0]
     if array.shape != tuple(shape):
         raise Real2SimError(
-            file, "size", f"the mask is {array.shape[1]}x{array.shape[0]} pixels, the frame "
-            f"{shape[1]}x{shape[0]}"
+            file,
+            "size",
+            f"the mask is {array.shape[1]}x{array.shape[0]} pixels, the frame "
+            f"{shape[1]}x{shape[0]}",
         )
     return array
 

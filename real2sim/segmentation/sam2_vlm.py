@@ -58,8 +58,9 @@ class MissingDependency(ImportError):
         self.package = package
 
 
-def load_sam2_generator(checkpoint: str | Path | None, config: str, device: str = "cpu",
-                        **options) -> Any:
+def load_sam2_generator(
+    checkpoint: str | Path | None, config: str, device: str = "cpu", **options
+) -> Any:
     """Build SAM-2's automatic mask generator from a local checkpoint.
 
     Args:
@@ -74,8 +75,11 @@ def load_sam2_generator(checkpoint: str | Path | None, config: str, device: str 
     """
     checkpoint = checkpoint or os.environ.get("SIMIFY_SAM2_CHECKPOINT")
     if not checkpoint:
-        raise Real2SimError("sam2", "checkpoint", "no SAM-2 checkpoint given: pass "
-                            "checkpoint=PATH or set SIMIFY_SAM2_CHECKPOINT")
+        raise Real2SimError(
+            "sam2",
+            "checkpoint",
+            "no SAM-2 checkpoint given: pass checkpoint=PATH or set SIMIFY_SAM2_CHECKPOINT",
+        )
     if not Path(checkpoint).is_file():
         raise Real2SimError(checkpoint, "checkpoint", "SAM-2 checkpoint file not found")
     try:
@@ -87,8 +91,9 @@ def load_sam2_generator(checkpoint: str | Path | None, config: str, device: str 
     return SAM2AutomaticMaskGenerator(model, **options)
 
 
-def openai_chat(model: str, base_url: str | None = None, api_key: str | None = None,
-                timeout: float = 120.0) -> Callable[[list[dict]], str]:
+def openai_chat(
+    model: str, base_url: str | None = None, api_key: str | None = None, timeout: float = 120.0
+) -> Callable[[list[dict]], str]:
     """A function that sends chat messages to an OpenAI-compatible endpoint, returns the text.
 
     Raises:
@@ -137,8 +142,11 @@ def select_regions(
     masks = [np.asarray(p["segmentation"], dtype=bool) for p in proposals]
     for i, mask in enumerate(masks):
         if mask.shape != valid.shape:
-            raise Real2SimError("sam2", f"proposals[{i}].segmentation",
-                                f"mask shape {mask.shape} differs from the frame's {valid.shape}")
+            raise Real2SimError(
+                "sam2",
+                f"proposals[{i}].segmentation",
+                f"mask shape {mask.shape} differs from the frame's {valid.shape}",
+            )
     order = sorted(range(len(masks)), key=lambda i: (-int(masks[i].sum()), i))
     painted = np.zeros(valid.shape, dtype=bool)
     regions, dropped = [], {"background": 0, "on the table": 0, "too small": 0, "part": 0}
@@ -156,8 +164,11 @@ def select_regions(
         else:
             regions.append(mask & ~painted)
             painted |= mask
-    lines = [f"sam2: {n} proposal(s) left out: {why}" for why, n in dropped.items()
-             if n and why != "part"]
+    lines = [
+        f"sam2: {n} proposal(s) left out: {why}"
+        for why, n in dropped.items()
+        if n and why != "part"
+    ]
     return regions, lines
 
 
@@ -165,33 +176,51 @@ def vlm_messages(rgb: np.ndarray, regions: Sequence[np.ndarray], max_crops: int 
     """The chat messages asking a VLM to group the numbered regions into named objects."""
     overlay = rgb.copy()
     for k, region in enumerate(regions, start=1):
-        contours, _ = cv2.findContours(region.astype(np.uint8), cv2.RETR_EXTERNAL,
-                                       cv2.CHAIN_APPROX_SIMPLE)
+        contours, _ = cv2.findContours(
+            region.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE
+        )
         cv2.drawContours(overlay, contours, -1, (255, 255, 0), 1)
         inside = cv2.distanceTransform(region.astype(np.uint8), cv2.DIST_L2, 3)
         y, x = np.unravel_index(np.argmax(inside), inside.shape)
-        cv2.putText(overlay, str(k), (int(x) - 4, int(y) + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
-                    (255, 255, 255), 2)
-        cv2.putText(overlay, str(k), (int(x) - 4, int(y) + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
-                    (0, 0, 0), 1)
+        cv2.putText(
+            overlay,
+            str(k),
+            (int(x) - 4, int(y) + 4),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.45,
+            (255, 255, 255),
+            2,
+        )
+        cv2.putText(
+            overlay, str(k), (int(x) - 4, int(y) + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1
+        )
     content: list[dict] = [
-        {"type": "text", "text": (
-            "The image shows a table seen by a robot's camera, with numbered regions outlined. "
-            "Crops of the regions follow. Group the regions that belong to the same physical "
-            "object, give each object a short lowercase name (such as \"mustard bottle\"), and "
-            "leave out regions that are no object on the table (table, wall, shadow). Answer "
-            "with JSON only: {\"objects\": [{\"name\": \"...\", \"regions\": [1, 2]}]}")},
+        {
+            "type": "text",
+            "text": (
+                "The image shows a table seen by a robot's camera, with numbered regions outlined. "
+                "Crops of the regions follow. Group the regions that belong to the same physical "
+                'object, give each object a short lowercase name (such as "mustard bottle"), and '
+                "leave out regions that are no object on the table (table, wall, shadow). Answer "
+                'with JSON only: {"objects": [{"name": "...", "regions": [1, 2]}]}'
+            ),
+        },
         {"type": "image_url", "image_url": {"url": _data_url(overlay)}},
     ]
     for k, region in enumerate(regions[:max_crops], start=1):
         ys, xs = np.nonzero(region)
         pad = 8
-        crop = rgb[max(ys.min() - pad, 0):ys.max() + pad + 1, max(xs.min() - pad, 0):xs.max() +
-                   pad + 1]
-        content += [{"type": "text", "text": f"region {k}:"},
-                    {"type": "image_url", "image_url": {"url": _data_url(crop)}}]
-    return [{"role": "system", "content": "You label objects for a robot. Answer in JSON."},
-            {"role": "user", "content": content}]
+        crop = rgb[
+            max(ys.min() - pad, 0) : ys.max() + pad + 1, max(xs.min() - pad, 0) : xs.max() + pad + 1
+        ]
+        content += [
+            {"type": "text", "text": f"region {k}:"},
+            {"type": "image_url", "image_url": {"url": _data_url(crop)}},
+        ]
+    return [
+        {"role": "system", "content": "You label objects for a robot. Answer in JSON."},
+        {"role": "user", "content": content},
+    ]
 
 
 def _data_url(rgb: np.ndarray) -> str:
@@ -217,11 +246,11 @@ def parse_vlm_answer(text: str, n_regions: int) -> tuple[list[tuple[str, list[in
     if start < 0 or end < start:
         raise Real2SimError(VLM_SOURCE, "-", "no JSON object in the answer")
     try:
-        data = json.loads(body[start:end + 1])
+        data = json.loads(body[start : end + 1])
     except json.JSONDecodeError as err:
         raise Real2SimError(VLM_SOURCE, "-", f"not valid JSON: {err}") from err
     if not isinstance(data, dict) or not isinstance(data.get("objects"), list):
-        raise Real2SimError(VLM_SOURCE, "objects", "expected {\"objects\": [...]}")
+        raise Real2SimError(VLM_SOURCE, "objects", 'expected {"objects": [...]}')
     groups, notes, owner = [], [], {}
     for i, obj in enumerate(data["objects"]):
         name = obj.get("name") if isinstance(obj, dict) else None
@@ -234,8 +263,11 @@ def parse_vlm_answer(text: str, n_regions: int) -> tuple[list[tuple[str, list[in
         picked = []
         for r in regions:
             if not re.fullmatch(r"\s*\d+\s*", str(r)) or not 1 <= int(r) <= n_regions:
-                raise Real2SimError(VLM_SOURCE, f"objects[{i}].regions",
-                                    f"{r!r} is no region number in 1..{n_regions}")
+                raise Real2SimError(
+                    VLM_SOURCE,
+                    f"objects[{i}].regions",
+                    f"{r!r} is no region number in 1..{n_regions}",
+                )
             if int(r) in owner:
                 notes.append(f"vlm: region {int(r)} named twice; kept in {owner[int(r)]!r}")
             elif int(r) - 1 not in picked:
@@ -290,27 +322,39 @@ class Sam2Segmenter(Segmenter):
     def segment(self, frames: Sequence[RGBDFrame]) -> Segmentation:
         """See :meth:`Segmenter.segment`."""
         if self.mask_generator is None:  # loaded once, on first use
-            self.mask_generator = load_sam2_generator(self.checkpoint, self.model_config,
-                                                      self.device, **self.generator_options)
+            self.mask_generator = load_sam2_generator(
+                self.checkpoint, self.model_config, self.device, **self.generator_options
+            )
         model = self.vlm_model or os.environ.get("SIMIFY_VLM_MODEL")
         if self.vlm is None and model:
-            self.vlm = openai_chat(model, self.vlm_base_url or os.environ.get(
-                "SIMIFY_VLM_BASE_URL"))
-        fit = fit_table(frames, TableSettings(self.plane_distance, self.min_table_fraction,
-                                              max_tilt_deg=self.max_tilt_deg))
+            self.vlm = openai_chat(
+                model, self.vlm_base_url or os.environ.get("SIMIFY_VLM_BASE_URL")
+            )
+        fit = fit_table(
+            frames,
+            TableSettings(
+                self.plane_distance, self.min_table_fraction, max_tilt_deg=self.max_tilt_deg
+            ),
+        )
         notes, per_frame = [], []
         for i, frame in enumerate(fit.frames):
             regions, lines = select_regions(
-                self.mask_generator.generate(frame.rgb), frame.valid, fit.heights(i),
-                self.min_height, max_area_fraction=self.max_area_fraction)
+                self.mask_generator.generate(frame.rgb),
+                frame.valid,
+                fit.heights(i),
+                self.min_height,
+                max_area_fraction=self.max_area_fraction,
+            )
             notes += lines
             groups = [(None, [k]) for k in range(len(regions))]
             if self.vlm is not None and regions:
-                groups, lines = parse_vlm_answer(self.vlm(vlm_messages(frame.rgb, regions)),
-                                                 len(regions))
+                groups, lines = parse_vlm_answer(
+                    self.vlm(vlm_messages(frame.rgb, regions)), len(regions)
+                )
                 notes += lines
-            per_frame.append([(name, np.any([regions[k] for k in ks], axis=0))
-                              for name, ks in groups])
+            per_frame.append(
+                [(name, np.any([regions[k] for k in ks], axis=0)) for name, ks in groups]
+            )
         labels, names = self._associate(fit, per_frame)
         objects, skipped = observations(fit, labels, names, self.min_height, self.min_points)
         centre_on_objects(fit, objects)
@@ -327,9 +371,15 @@ class Sam2Segmenter(Segmenter):
                 pts = fit.points[i][mask & high]
                 label = 0
                 if i > 0 and len(pts) and clouds:
-                    shares = [np.mean(cKDTree(c).query(pts, distance_upper_bound=
-                                      self.associate_distance)[0] < np.inf) if len(c) else 0.0
-                              for c in clouds]
+                    shares = [
+                        np.mean(
+                            cKDTree(c).query(pts, distance_upper_bound=self.associate_distance)[0]
+                            < np.inf
+                        )
+                        if len(c)
+                        else 0.0
+                        for c in clouds
+                    ]
                     if max(shares) >= 0.3:
                         label = int(np.argmax(shares)) + 1
                 if label == 0:
