@@ -46,7 +46,7 @@ SHOULDER_HEIGHT = 0.333  # m above the base: where the Panda's reach is measured
 MIN_REACH = 0.35  # m: picks and places closer to the base (horizontally) are hard to reach
 BASE_CLEARANCE = 0.12  # m between the base and any object's footprint
 PERCEPTIONS = ("exact", "registered")
-APPROACH = 0.08  # m: the pre-grasp distance along the approach axis (plan_pick_and_place's)
+APPROACH = 0.08  # m: the pre-grasp and retreat distance along the approach axis
 LIFT = np.array([0.0, 0.0, 0.10, 0.0, 0.0, 0.0, 0.0])  # the planner's lift and hover height
 
 
@@ -445,6 +445,7 @@ class Executor:
                 grasp.world_pose(pick),
                 grasp.world_pose(goal),
                 obstacles,
+                approach=APPROACH,
                 speed=cfg.speed,
                 held_object=_held_box(obj, pick),
                 held_points=held_points,
@@ -488,7 +489,7 @@ class Executor:
                 segment = Segment("release", None, gripper=segment.gripper)
             if segment.name == "retreat" and stopped:
                 # The guard stopped the descent early: retreat from where the arm is.
-                retreat = plan_retreat(planner, q, 0.08, speed=self.config.speed)
+                retreat = plan_retreat(planner, q, APPROACH, speed=self.config.speed)
                 if not isinstance(retreat, TimedTrajectory):
                     return failed("placement", f"retreat after the guarded stop: {retreat}")
                 segment = Segment("retreat", retreat, gripper=segment.gripper)

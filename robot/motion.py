@@ -232,8 +232,7 @@ def plan_pick_and_place(
 def _pick_and_place(
     planner, q_start, grasp_pose_world, place_pose_world, obstacles, lift, approach, speed,
     held_object, held_points, object_name, guard_height, overshoot, descent_speed,
-    force_threshold, dt,
-    ik_seeds, approach_force=None, via=None,
+    force_threshold, dt, ik_seeds, approach_force, via,
 ) -> ObjectMotion | PlanningFailure:  # fmt: skip
     """:func:`plan_pick_and_place` without restoring the planner's world."""
     grasp = np.asarray(grasp_pose_world, dtype=float)
@@ -257,10 +256,10 @@ def _pick_and_place(
     # a place configuration the hand can retreat from after the release: checked before any
     # path is planned (a retreat into a neighbour used to fail only after all the rest planned,
     # 0.4-0.5 s per grasp)
-    exits = [p for p in configs["transfer"] if _has_retreat(planner, p, approach)]
+    outs = [_retreat_line(planner, p, approach) for p in configs["transfer"]]
+    exits = [p for p, out in zip(configs["transfer"], outs) if not isinstance(out, PlanningFailure)]
     if not exits:
-        reason = _retreat_line(planner, configs["transfer"][0], approach)
-        return PlanningFailure(f"no way out after the release: {reason.reason}", "retreat")
+        return PlanningFailure(f"no way out after the release: {outs[0].reason}", "retreat")
     configs["transfer"] = exits
 
     # a grasp configuration whose straight approach and lift exist: both lines start from it,
@@ -346,10 +345,6 @@ def _pick_and_place(
         return back
     segments.append(Segment("retreat", back))
     return ObjectMotion(object_name, grasp, place, segments)
-
-
-def _has_retreat(planner: Planner, q: np.ndarray, distance: float) -> bool:
-    return not isinstance(_retreat_line(planner, q, distance), PlanningFailure)
 
 
 def _lines_from(

@@ -10,7 +10,8 @@ driver, and the simulation behind it, keep the true poses.
 
 :class:`RegisteredPoses` runs the real pipeline's pose estimate instead: a depth frame of the
 simulated scene from a fixed camera, with a depth sensor's noise, and ICP of each object's mesh
-onto its points. Its error is whatever the registration's is, measured per look.
+onto its points. Its error is whatever the registration's is (the executor measures it against
+the driver's poses: ``ObjectOutcome.perception_error``).
 """
 
 from __future__ import annotations
@@ -166,8 +167,8 @@ class RegisteredPoses:
         seed: Seed of the depth noise and of the registration's sampling.
 
     Attributes:
-        looks: Per estimate: ``name``, ``points`` (pixels seen), ``fitness``,
-            ``position_error`` (m) and ``surface_error`` (ADD-S, m) against the true pose.
+        looks: Per estimate: ``name``, ``points`` (pixels seen) and ``fitness`` (NaN where
+            too few pixels were seen to register).
     """
 
     def __init__(
@@ -190,15 +191,14 @@ class RegisteredPoses:
         self._prior = {o.name: o.initial_pose.as_array() for o in scene.objects}
         self._frame: RGBDFrame | None = None
         self._instance: np.ndarray | None = None
-        self._truth: dict[str, np.ndarray] = {}
         self._estimates: dict[str, np.ndarray] = {}
 
     def look(self) -> None:
         """Take a new frame: the next poses are estimated from it."""
-        self._truth = {o.name: self.source(o.name) for o in self.scene.objects}
-        meshes = [_table_mesh(self.scene, self._truth)]
+        truth = {o.name: self.source(o.name) for o in self.scene.objects}
+        meshes = [_table_mesh(self.scene, truth)]
         for obj in self.scene.objects:
-            meshes.append(obj.visual.copy().apply_transform(pose_to_matrix(self._truth[obj.name])))
+            meshes.append(obj.visual.copy().apply_transform(pose_to_matrix(truth[obj.name])))
         rendered = render(meshes, self.intrinsics, self.camera_pose)
         frame = rendered.frame
         if self.depth_noise is not None:
@@ -224,16 +224,7 @@ class RegisteredPoses:
         if len(points) >= MIN_POINTS:
             fit = self._register(obj.visual, points, prior)
             estimate, fitness = matrix_to_pose(fit.transform), fit.fitness
-        truth = self._truth[name]
-        self.looks.append(
-            {
-                "name": name,
-                "points": int(len(points)),
-                "fitness": fitness,
-                "position_error": float(np.linalg.norm(estimate[:3] - truth[:3])),
-                "surface_error": pose_surface_error(obj.visual, estimate, truth),
-            }
-        )
+        self.looks.append({"name": name, "points": int(len(points)), "fitness": fitness})
         self._prior[name] = estimate
         self._estimates[name] = estimate
         return estimate.copy()

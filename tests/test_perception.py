@@ -86,7 +86,7 @@ def test_registered_poses_track_moved_and_fallen_objects(stacking):
         error = pose_surface_error(obj.visual, estimate, truth[obj.name])
         assert error < 0.002, (obj.name, error)
         assert np.linalg.norm(estimate[:3] - truth[obj.name][:3]) < 0.005, obj.name
-    # the looks record what was seen and how far off it was
+    # the looks record what was seen and how well it fitted
     assert {look["name"] for look in perceive.looks} >= {o.name for o in scene.movable}
     assert all(look["points"] >= 50 and look["fitness"] > 0.9 for look in perceive.looks)
     # the same frame answers twice the same; a new look draws new sensor noise
