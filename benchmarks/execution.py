@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from robot.cli import add_perception_arguments
 from robot.drivers import make_driver
 from robot.executor import ExecuteConfig, Executor
 from robot.perception import parse_perception_noise
@@ -85,18 +86,7 @@ def main() -> None:
     parser.add_argument(
         "--first-core", type=int, default=0, help="the first of them (two runs side by side)"
     )
-    parser.add_argument(
-        "--perception-noise",
-        default=None,
-        metavar="plan|POS_STD,ROT_STD",
-        help="Gaussian noise on the perceived object poses (default off)",
-    )
-    parser.add_argument(
-        "--perception",
-        default="exact",
-        choices=("exact", "registered"),
-        help="'registered': poses from a depth frame registered by ICP before each object",
-    )
+    add_perception_arguments(parser)
     args = parser.parse_args()
     if args.out is None:
         name = "execution.json"

@@ -32,7 +32,18 @@ def add_commands(sub) -> None:
     cmd.add_argument(
         "--seed", type=int, default=0, help="seed of the grasp sampling and perception noise"
     )
+    add_perception_arguments(cmd)
     cmd.add_argument(
+        "--no-pictures",
+        action="store_true",
+        help="skip the pictures of a simulated execution (PNG frames, a grid, a GIF)",
+    )
+    cmd.set_defaults(func=cmd_execute)
+
+
+def add_perception_arguments(parser) -> None:
+    """``--perception`` and ``--perception-noise`` (``simify execute``, the execution benchmark)."""
+    parser.add_argument(
         "--perception-noise",
         default=None,
         metavar="plan|POS_STD,ROT_STD",
@@ -40,7 +51,7 @@ def add_commands(sub) -> None:
         " (m, rad), as a pose estimate would; 'plan': the plan's placement_noise (default off;"
         " the simulation keeps the true poses)",
     )
-    cmd.add_argument(
+    parser.add_argument(
         "--perception",
         default="exact",
         choices=("exact", "registered"),
@@ -48,12 +59,6 @@ def add_commands(sub) -> None:
         " or a depth frame of the simulated scene registered by ICP before each object"
         " ('registered': the real pipeline's pose estimate, its error measured)",
     )
-    cmd.add_argument(
-        "--no-pictures",
-        action="store_true",
-        help="skip the pictures of a simulated execution (PNG frames, a grid, a GIF)",
-    )
-    cmd.set_defaults(func=cmd_execute)
 
 
 def _scene_dir(plan: dict, scene: str | None) -> Path:

@@ -27,7 +27,13 @@ from real2sim.depth_noise import DepthNoise
 from real2sim.frames import Intrinsics, RGBDFrame, look_at
 from real2sim.registration import register
 from real2sim.rendering import render
-from simify_gym.geometry import matrix_to_pose, perturb_poses, pose_to_matrix, transform_points
+from simify_gym.geometry import (
+    matrix_to_pose,
+    parse_noise_stds,
+    perturb_poses,
+    pose_to_matrix,
+    transform_points,
+)
 from simify_gym.scene_format import SceneSpec
 
 
@@ -43,15 +49,7 @@ def parse_perception_noise(text: str | None, plan: dict[str, Any]) -> tuple[floa
         return None
     if text.strip().lower() == "plan":
         return plan_noise(plan)
-    try:
-        pos, rot = (float(v) for v in text.split(","))
-    except ValueError:
-        raise ValueError(
-            f"--perception-noise must be 'plan' or POS_STD,ROT_STD (m, rad), got {text!r}"
-        ) from None
-    if not (pos >= 0 and rot >= 0):
-        raise ValueError(f"--perception-noise stds must be >= 0, got {text!r}")
-    return pos, rot
+    return parse_noise_stds(text, "--perception-noise", "'plan' or POS_STD,ROT_STD")
 
 
 class NoisyPoses:

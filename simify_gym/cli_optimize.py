@@ -302,17 +302,12 @@ def cmd_evaluate(args) -> int:
         raise SystemExit("simify: --repeats and --num-envs must be positive")
     noise = {}
     if args.placement_noise is not None:
+        from simify_gym.geometry import parse_noise_stds
+
         try:
-            pos, rot = (float(v) for v in args.placement_noise.split(","))
-        except ValueError:
-            raise SystemExit(
-                f"simify: --placement-noise must be POS_STD,ROT_STD (m, rad), got"
-                f" {args.placement_noise!r}"
-            ) from None
-        if not (pos >= 0 and rot >= 0):
-            raise SystemExit(
-                f"simify: --placement-noise stds must be >= 0, got {args.placement_noise!r}"
-            )
+            pos, rot = parse_noise_stds(args.placement_noise, "--placement-noise")
+        except ValueError as exc:
+            raise SystemExit(f"simify: {exc}") from None
         noise = {"placement_noise": pos, "rotation_noise": rot}
     try:
         plan = load_plan(args.plan)

@@ -75,6 +75,26 @@ def perturb_poses(poses: np.ndarray, noise: np.ndarray) -> np.ndarray:
     return out
 
 
+def parse_noise_stds(text: str, flag: str, forms: str = "POS_STD,ROT_STD") -> tuple[float, float]:
+    """A command line's ``POS_STD,ROT_STD``: pose-noise stds per axis (m, rad), both >= 0.
+
+    Args:
+        text: The flag's value.
+        flag: The flag, for the error (e.g. ``"--placement-noise"``).
+        forms: What the flag accepts, for the error.
+
+    Raises:
+        ValueError: Not two numbers, or a negative one; the message names ``flag``.
+    """
+    try:
+        pos, rot = (float(v) for v in text.split(","))
+    except ValueError:
+        raise ValueError(f"{flag} must be {forms} (m, rad), got {text!r}") from None
+    if not (pos >= 0 and rot >= 0):
+        raise ValueError(f"{flag} stds must be >= 0, got {text!r}")
+    return pos, rot
+
+
 def transform_points(poses: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Move object-frame points by poses.
 
