@@ -134,6 +134,19 @@ def test_unreachable_goal_fails_at_planning_and_moves_nothing(tmp_path):
     assert json.loads((tmp_path / "traj.json").read_text())["segments"] == []  # nothing sent
 
 
+def test_goal_in_collision_fails_at_planning_and_moves_nothing(tmp_path):
+    scene = box_scene(tmp_path)
+    driver = make_driver("dry-run", path=tmp_path / "traj.json")
+    sunk = [GOAL[0], GOAL[1], -0.05]  # the box's goal 7.5 cm into the table
+    report = Executor(scene, driver, log=None).run(plan_for(scene, sunk))
+    (outcome,) = report.objects
+    assert not outcome.ok and outcome.stage == "planning"
+    assert outcome.reason == "no collision-free, reachable grasp"
+    sampled, free, tried = outcome.grasps
+    assert sampled > 0 and free == 0 and tried == 0  # every hand at the place is in the table
+    assert json.loads((tmp_path / "traj.json").read_text())["segments"] == []  # nothing sent
+
+
 def test_dry_run_writes_valid_trajectories(tmp_path):
     from robot.drivers.dry_run import DryRunDriver
 
