@@ -9,8 +9,10 @@ with the same search budget per task, ``num_envs`` x ``generations`` rollouts, i
 * ``random``: uniform random arrangements (poses and orders; the paper's MeshGen-Rand), the
   best single rollout is chosen;
 * ``noval``: the evolutionary search (the paper's Algorithm 1), best single rollout ("NoVal");
-* ``full``: the evolutionary search, then the ``--validation-candidates`` best candidates over
-  ``--validation-repeats`` noisy rollouts each, the best mean is chosen.
+* ``full``: the evolutionary search, then the validation of its final candidates (the task's
+  config: the best 128 by single rollout, 4 rounds of successive halving over 4096 noisy
+  rollouts; ``--validation-candidates``, ``--validation-repeats``, ``--validation-rounds``
+  override it), the best mean is chosen.
 
 Every chosen action is then scored the paper's way: ``--eval-repeats`` fresh noisy rollouts
 (env seed ``10_000 + seed``), task score in % averaged over them. The table gives mean ± std
@@ -90,6 +92,7 @@ def search_and_score(
     seed: int,
     validation_candidates: int,
     validation_repeats: int,
+    validation_rounds: int,
     eval_repeats: int,
 ) -> dict[str, Any]:
     """One ``optim.run`` (outputs in a temp dir) plus the paper-style score of its winner."""
@@ -111,12 +114,13 @@ def search_and_score(
             seed=seed,
             validation_candidates=validation_candidates,
             validation_repeats=validation_repeats,
+            validation_rounds=validation_rounds,
             validate_results=validate,
             progress=False,
         )
     if result.validation is not None:
         v = result.validation
-        expected = float(task_scores(env, v.rewards[v.index]).mean())
+        expected = float(task_scores(env, v.best_rewards).mean())
     else:
         expected = float(task_scores(env, np.array([result.best_reward]))[0])
     row = {
@@ -188,12 +192,26 @@ def write_json(path: Path, data: Any) -> None:
     atomic_write_text(path, json.dumps(data, indent=2) + "\n")
 
 
+def validation_settings(args: argparse.Namespace, config) -> dict[str, int]:
+    """The validation flags, each taken from the task's search config where not given."""
+    return {
+        key: getattr(args, key) if getattr(args, key) is not None else getattr(config, key)
+        for key in ("validation_candidates", "validation_repeats", "validation_rounds")
+    }
+
+
+def validation_flags(args: argparse.Namespace) -> tuple[int | None, ...]:
+    """The three ``--validation-*`` values as given (None: the task's config)."""
+    return args.validation_candidates, args.validation_repeats, args.validation_rounds
+
+
 def common_args(parser: argparse.ArgumentParser, seeds: int, out: Path) -> None:
     """Flags shared by the ablation and the scaling study."""
     parser.add_argument("--tasks", nargs="+", choices=list(TASKS), default=list(TASKS))
     parser.add_argument("--seeds", type=int, default=seeds, help="seeds 0..N-1")
-    parser.add_argument("--validation-candidates", type=int, default=32)
-    parser.add_argument("--validation-repeats", type=int, default=128)
+    parser.add_argument("--validation-candidates", type=int, default=None, help="(task config)")
+    parser.add_argument("--validation-repeats", type=int, default=None, help="(task config)")
+    parser.add_argument("--validation-rounds", type=int, default=None, help="(task config)")
     parser.add_argument("--eval-repeats", type=int, default=2048)
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--out", type=Path, default=out, help="JSON results file")
@@ -207,9 +225,13 @@ def main() -> None:
     parser.add_argument("--generations", type=int, default=None, help="default: task config")
     args = parser.parse_args()
     numbers = [args.seeds, args.eval_repeats, args.workers]
-    numbers += [v for v in (args.num_envs, args.generations) if v is not None]
+    optional = (args.num_envs, args.generations, *validation_flags(args))
+    numbers += [v for v in optional if v is not None]
     if min(numbers) < 1:
-        parser.error("--seeds, --num-envs, --generations, --eval-repeats, --workers must be >= 1")
+        parser.error(
+            "--seeds, --num-envs, --generations, --eval-repeats, --workers and the"
+            " --validation-* flags must be >= 1"
+        )
 
     settings = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
     settings["eval_seed"] = f"{EVAL_SEED_OFFSET} + seed"
@@ -234,8 +256,7 @@ def main() -> None:
                         validate,
                         generations=generations,
                         seed=seed,
-                        validation_candidates=args.validation_candidates,
-                        validation_repeats=args.validation_repeats,
+                        **validation_settings(args, config),
                         eval_repeats=args.eval_repeats,
                     )
                     runs.append({"task": task, "method": method, **row})

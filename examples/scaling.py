@@ -4,11 +4,12 @@ Run: ``python examples/scaling.py [--tasks dominoes] [--seeds 2] [--budget 8192]
 
 For every ``num_envs`` in ``--num-envs`` (default 64 128 256 512 1024) the evolutionary search
 with validation runs ``max(1, budget // num_envs)`` generations of ``num_envs`` rollouts, then
-validates its ``--validation-candidates`` best candidates over ``--validation-repeats`` rollouts
-(on top of the budget). The winner is scored as in ``examples/ablation.py``: ``--eval-repeats``
-noisy rollouts (env seed ``10_000 + seed``), task score in %. Writes ``--out`` (JSON, rewritten
-atomically after every run) and a plot beside it (``--plot``, default the same name as PNG): task
-score vs num_envs, one line per task, error bars the std over seeds.
+validates its best candidates as the task's search config says (``--validation-candidates``,
+``--validation-repeats``, ``--validation-rounds`` override it; on top of the budget). The winner
+is scored as in ``examples/ablation.py``: ``--eval-repeats`` noisy rollouts (env seed
+``10_000 + seed``), task score in %. Writes ``--out`` (JSON, rewritten atomically after every
+run) and a plot beside it (``--plot``, default the same name as PNG): task score vs num_envs,
+one line per task, error bars the std over seeds.
 """
 
 from __future__ import annotations
@@ -22,13 +23,18 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # for ``ablation`` bel
 
 from ablation import (  # noqa: E402
     RESULTS,
+    TASKS,
     TITLES,
     common_args,
     make_env,
     mean_std,
     search_and_score,
+    validation_flags,
+    validation_settings,
     write_json,
 )
+
+from simify_gym.search_configs import search_config  # noqa: E402
 
 
 def summarize(runs: list[dict], tasks: list[str], sizes: list[int]) -> dict[str, dict]:
@@ -86,8 +92,12 @@ def main() -> None:
     parser.add_argument("--budget", type=int, default=8192, help="search rollouts per run")
     parser.add_argument("--plot", type=Path, default=None, help="PNG (default: --out as .png)")
     args = parser.parse_args()
-    if min(args.seeds, args.budget, args.eval_repeats, args.workers, *args.num_envs) < 1:
-        parser.error("--seeds, --budget, --eval-repeats, --workers, --num-envs must be >= 1")
+    given = [v for v in validation_flags(args) if v is not None]
+    if min(args.seeds, args.budget, args.eval_repeats, args.workers, *args.num_envs, *given) < 1:
+        parser.error(
+            "--seeds, --budget, --eval-repeats, --workers, --num-envs and the --validation-*"
+            " flags must be >= 1"
+        )
     plot_path = args.plot or args.out.with_suffix(".png")
 
     settings = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
@@ -107,8 +117,7 @@ def main() -> None:
                         True,
                         generations=generations,
                         seed=seed,
-                        validation_candidates=args.validation_candidates,
-                        validation_repeats=args.validation_repeats,
+                        **validation_settings(args, search_config(TASKS[task])),
                         eval_repeats=args.eval_repeats,
                     )
                     runs.append({"task": task, "num_envs": n, **row})

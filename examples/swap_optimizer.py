@@ -24,7 +24,7 @@ if __name__ == "__main__":  # the CPU workers start with spawn
         result = optim.run(env, optimizer, GENERATIONS, out, seed=SEED, progress=False)
     v = result.validation
     # task score % of the winner's validation rollouts (a NaN rollout counts as the task minimum)
-    scores = env.task.score(np.nan_to_num(v.rewards[v.index], nan=env.task.min_reward))
+    scores = env.task.score(np.nan_to_num(v.best_rewards, nan=env.task.min_reward))
     print(
         f"{ENV_ID}, CMA-ES {NUM_ENVS} x {GENERATIONS}: validated task score"
         f" {scores.mean():.1f} ± {scores.std():.1f} % ({result.rollouts} rollouts,"

@@ -107,6 +107,7 @@ def run(
     seed: int = 0,
     validation_candidates: int = 16,
     validation_repeats: int = 64,
+    validation_rounds: int = 1,
     validate_results: bool = True,
     resume: bool = False,
     progress: bool = True,
@@ -118,8 +119,9 @@ def run(
     row and saves ``checkpoint.pkl`` and ``history.csv``. The final candidates — the
     ``validation_candidates`` best distinct candidates of the last generation, by single-rollout
     reward — are kept; at the end each is re-evaluated ``validation_repeats`` times and the best
-    mean wins. With ``validate_results=False`` the best single-rollout candidate of the last
-    generation is returned as is.
+    mean wins (with ``validation_rounds > 1`` the same budget goes by successive halving to
+    fewer and fewer of them). With ``validate_results=False`` the best single-rollout candidate
+    of the last generation is returned as is.
 
     Args:
         env: A batched env (see :mod:`optim.evaluate`) or an
@@ -131,7 +133,9 @@ def run(
         out_dir: Output folder, created if missing. A fresh run overwrites its files.
         seed: Run seed: env noise of the generations and of the validation derive from it.
         validation_candidates: Size of the pool of best candidates that is validated.
-        validation_repeats: Rollouts per candidate in the validation.
+        validation_repeats: Rollouts per candidate in a one-round validation; with several
+            rounds the rounds share the same budget (see :func:`~optim.validation.validate`).
+        validation_rounds: Rounds of successive halving in the validation (1: the paper's).
         validate_results: Validate the pool (else "NoVal": best single rollout).
         resume: Continue from ``out_dir/checkpoint.pkl``: restore the optimizer, history and
             pool and run the generations still missing; a finished run only re-validates.
@@ -159,6 +163,8 @@ def run(
         raise ValueError(
             f"validation_repeats must be a positive integer, got {validation_repeats!r}"
         )
+    if validate_results and (int(validation_rounds) != validation_rounds or validation_rounds < 1):
+        raise ValueError(f"validation_rounds must be a positive integer, got {validation_rounds!r}")
     generations = int(generations)
     validation_candidates = int(validation_candidates)
     seed = int(seed)
@@ -180,6 +186,7 @@ def run(
         "generations": generations,
         "validation_candidates": validation_candidates,
         "validation_repeats": int(validation_repeats),
+        "validation_rounds": int(validation_rounds),
         "validate_results": bool(validate_results),
     }
 
@@ -242,10 +249,12 @@ def run(
     validation = None
     validation_rollouts = 0
     if validate_results:
-        validation = validate(evaluator, pool_x, int(validation_repeats), seed)
+        validation = validate(
+            evaluator, pool_x, int(validation_repeats), seed, rounds=int(validation_rounds)
+        )
         best_action = validation.action
         best_reward, reward_std = validation.best_mean, validation.best_std
-        validation_rollouts = validation.rewards.size
+        validation_rollouts = validation.rollouts
     else:
         best_action = pool_x[0].copy()
         best_reward, reward_std = float(pool_r[0]), math.nan
@@ -268,6 +277,7 @@ def run(
             "validated": validation is not None,
             "candidates": 0 if validation is None else int(validation.means.shape[0]),
             "repeats": 0 if validation is None else validation.repeats,
+            "rounds": [] if validation is None else [list(r) for r in validation.rounds],
         },
         "best_single_reward": float(pool_r[0]),
         "validation": None if validation is None else validation.to_dict(),

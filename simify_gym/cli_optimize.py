@@ -31,8 +31,26 @@ def add_commands(sub) -> None:
     opt.add_argument("--generations", type=int, default=None, help="(16)")
     opt.add_argument("--optimizer", default="evo", help="evo, random or cma")
     opt.add_argument("--no-validation", action="store_true", help="skip the validation stage")
-    opt.add_argument("--validation-candidates", type=int, default=None, help="(32)")
-    opt.add_argument("--validation-repeats", type=int, default=None, help="(128)")
+    opt.add_argument(
+        "--validation-candidates",
+        type=int,
+        default=None,
+        help="final candidates validated (the task's config: 128)",
+    )
+    opt.add_argument(
+        "--validation-repeats",
+        type=int,
+        default=None,
+        help="rollouts per candidate of a one-round validation; the rounds share"
+        " candidates x repeats rollouts (the task's config: 32)",
+    )
+    opt.add_argument(
+        "--validation-rounds",
+        type=int,
+        default=None,
+        help="rounds of successive halving, each keeping the best quarter (the task's"
+        " config: 4; 1 is the paper's validation)",
+    )
     opt.add_argument("--seed", type=int, default=0)
     opt.add_argument("--out", default=None, help="results folder (default results/ENV_ID)")
     opt.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
@@ -151,11 +169,15 @@ def cmd_optimize(args) -> int:
         "height_mode",
         "validation_candidates",
         "validation_repeats",
+        "validation_rounds",
     ):
         if getattr(args, key) is None:
             setattr(args, key, getattr(config, key))
-    if args.validation_candidates < 1 or args.validation_repeats < 1:
-        raise SystemExit("simify: --validation-candidates and --validation-repeats must be >= 1")
+    if min(args.validation_candidates, args.validation_repeats, args.validation_rounds) < 1:
+        raise SystemExit(
+            "simify: --validation-candidates, --validation-repeats and --validation-rounds"
+            " must be >= 1"
+        )
     if args.num_envs < 2 or args.generations < 1:
         raise SystemExit("simify: --num-envs must be >= 2 and --generations >= 1")
     if args.optimizer not in optim.OPTIMIZERS:
@@ -217,6 +239,7 @@ def _optimize(args, env, evaluator, out: Path, start: float) -> int:
             seed=args.seed,
             validation_candidates=args.validation_candidates,
             validation_repeats=args.validation_repeats,
+            validation_rounds=args.validation_rounds,
             validate_results=not args.no_validation,
             resume=args.resume,
             progress=not args.quiet,
@@ -234,7 +257,9 @@ def _optimize(args, env, evaluator, out: Path, start: float) -> int:
     _, _, _, _, info = env.step(np.repeat(result.best_action[None], env.num_envs, axis=0))
     env.placement_noise, env.rotation_noise = noise
     if result.validation is not None:
-        per_rollout = env.task.score(np.asarray(result.validation.rewards)[result.validation.index])
+        # A NaN (blown-up) rollout counts as the task minimum, as in ``simify evaluate``.
+        best = np.nan_to_num(result.validation.best_rewards, nan=env.task.min_reward)
+        per_rollout = env.task.score(best)
     else:
         per_rollout = env.task.score(np.array([result.best_reward]))
     plan = make_plan(
@@ -257,7 +282,11 @@ def _optimize(args, env, evaluator, out: Path, start: float) -> int:
         },
         validation=None
         if args.no_validation
-        else {"candidates": args.validation_candidates, "repeats": args.validation_repeats},
+        else {
+            "candidates": args.validation_candidates,
+            "repeats": result.validation.repeats,
+            "rounds": [list(r) for r in result.validation.rounds],
+        },
         seed=args.seed,
         timings=_timings(out, start),
         goal_poses=info["goal_poses"].numpy()[0],

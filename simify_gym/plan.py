@@ -76,7 +76,8 @@ def make_plan(
         task_score_std: Standard deviation of that task score.
         rollouts: Number of rollouts behind the expected values.
         optimizer: ``{"name", "settings", "generations", "popsize", "rollouts"}``.
-        validation: ``{"candidates", "repeats"}``, or None when no validation was done.
+        validation: ``{"candidates", "repeats", "rounds"}`` (``repeats``: rollouts behind the
+            chosen candidate's expectation), or None when no validation was done.
         seed: The run's seed, or None.
         timings: ``{"optimize_s", "validate_s", "total_s"}`` in seconds.
         goal_poses: ``(M, 7)`` resolved goal poses of the movable objects (scene-file order),

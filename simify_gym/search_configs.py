@@ -20,15 +20,24 @@ class SearchConfig:
         height_mode: The env's z encoding, ``"absolute"`` (the paper's) or ``"drop"`` (a gap
             above the surface under the object, resolved at placement time).
         validation_candidates: Final candidates re-evaluated by the validation stage.
-        validation_repeats: Noisy rollouts per validated candidate.
+        validation_repeats: Noisy rollouts per candidate of a one-round validation; the
+            rounds share its budget, ``validation_candidates * validation_repeats``.
+        validation_rounds: Rounds of successive halving (each keeps the best quarter); 1 is
+            the paper's validation, every candidate ``validation_repeats`` times.
         why: One line on any setting that differs from the defaults.
     """
 
     num_envs: int = 1024
     generations: int = 16
     height_mode: str = "absolute"
-    validation_candidates: int = 32
-    validation_repeats: int = 128
+    # 128 x 32 in 4 rounds (128 x 8, 32 x 32, 8 x 128, 2 x 512) instead of the paper's one round
+    # of 32 x 128, the same 4096 rollouts: 79.3 / 82.1 / 94.6 vs 78.8 / 79.5 / 93.4 % task
+    # score on Stacking / Cantilever / Dominoes (5 seeds, the same searches). The pool's
+    # median candidate scores about 56 % on Cantilever: a wider pool holds better ones, and
+    # 512 rollouts tell the last two apart where 128 could not.
+    validation_candidates: int = 128
+    validation_repeats: int = 32
+    validation_rounds: int = 4
     why: str = ""
 
     def to_dict(self) -> dict:

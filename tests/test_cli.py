@@ -88,7 +88,10 @@ def test_optimize_takes_the_task_config_and_evaluate_replays_a_drop_plan(tmp_pat
     assert main([*args, "--out", str(out), "--quiet"]) == 0
     plan = json.loads((out / "plan.json").read_text())
     assert plan["height_mode"] == "drop" and len(plan["action"]) == 12
-    assert plan["optimizer"]["popsize"] == 4 and plan["validation"]["repeats"] == 2
+    assert plan["optimizer"]["popsize"] == 4
+    # The config's 4 rounds of successive halving on a pool of 2: both once, then the better
+    # one twice more (3 rollouts behind its expectation).
+    assert plan["validation"] == {"candidates": 2, "repeats": 3, "rounds": [[2, 1], [1, 2]]}
     result = tmp_path / "eval.json"
     evaluate = ["evaluate", str(out / "plan.json"), "--repeats", "4", "--num-envs", "4"]
     assert main([*evaluate, "--processes", "1", "--out", str(result)]) == 0
@@ -115,6 +118,9 @@ def test_optimize_rejects_bad_budgets_and_optimizers(tmp_path):
         main([*base, "--optimizer", "nelder-mead"])
     with pytest.raises(SystemExit, match="--generations >= 1"):
         main([*base, "--generations", "0"])
+    for flag in ("--validation-candidates", "--validation-repeats", "--validation-rounds"):
+        with pytest.raises(SystemExit, match="--validation-rounds must be >= 1"):
+            main([*base, flag, "0"])
     assert not (tmp_path / "x").exists()
 
 

@@ -151,7 +151,8 @@ def test_run_on_ray_resumes_like_a_local_run(cluster, tmp_path, capsys):
                       progress=False, **kwargs)  # fmt: skip
     assert strip_timing(resumed.history) == strip_timing(full.history)
     np.testing.assert_array_equal(resumed.best_action, full.best_action)
-    np.testing.assert_array_equal(resumed.validation.rewards, full.validation.rewards)
+    for a, b in zip(resumed.validation.rewards, full.validation.rewards, strict=True):
+        np.testing.assert_array_equal(a, b)
     summary = json.loads((tmp_path / "ray" / "run.json").read_text())
     assert summary["evaluator"]["kind"] == "ray" and summary["evaluator"]["workers"] == 2
 

@@ -13,7 +13,7 @@ from optim.base import Optimizer
 from optim.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from optim.evaluate import action_dim, batch_size, evaluate, reset
 from optim.run import HISTORY_FIELDS, RunResult, generation_seed, run
-from optim.validation import validate, validation_seed
+from optim.validation import round_sizes, validate, validation_seed
 
 TIMING = {"seconds", "rollouts_per_s"}
 
@@ -199,16 +199,76 @@ def test_validation_picks_best_mean_not_best_sample():
     # 0: mean 0.0, std 10 (lucky samples beat 0.5 easily); 1: mean 0.5, std 0; 2: mean 0.3.
     candidates = np.array([[0.0, 1.0], [0.5, -1.0], [0.3, -1.0]])
     result = validate(env, candidates, repeats=32, seed=3)
-    assert result.rewards.shape == (3, 32)
+    rewards = np.stack(result.rewards)
+    assert rewards.shape == (3, 32) and result.rounds == [(3, 32)]
+    assert result.counts.tolist() == [32, 32, 32] and result.rollouts == 96
     assert result.rewards[0].max() > 0.5  # the best single sample is candidate 0's
     assert result.index == 1
     np.testing.assert_array_equal(result.action, candidates[1])
     assert result.best_mean == pytest.approx(0.5) and result.best_std == pytest.approx(0.0)
-    np.testing.assert_allclose(result.means, result.rewards.mean(1))
-    np.testing.assert_allclose(result.stds, result.rewards.std(1))
+    np.testing.assert_array_equal(result.best_rewards, result.rewards[1])
+    np.testing.assert_allclose(result.means, rewards.mean(1))
+    np.testing.assert_allclose(result.stds, rewards.std(1))
     assert result.stds[0] > 5
     again = validate(env, candidates, repeats=32, seed=3)
-    np.testing.assert_array_equal(again.rewards, result.rewards)  # reproducible
+    np.testing.assert_array_equal(np.stack(again.rewards), rewards)  # reproducible
+
+
+class ArmsEnv(QuadraticEnv):
+    """reward = a0 + N(0, 1): every candidate equally noisy, a0 its true mean."""
+
+    def step(self, actions):
+        self.steps += 1
+        actions = np.asarray(actions, dtype=np.float64)
+        self.seen.append(actions.copy())
+        reward = actions[:, 0] + self.rng.standard_normal(self.num_envs)
+        done = np.ones(self.num_envs, dtype=bool)
+        return None, reward, done, ~done, {}
+
+
+def test_validation_rounds_halve_the_pool_and_keep_the_budget():
+    env = ArmsEnv(num_envs=16, dim=2)
+    candidates = np.stack([np.linspace(-1, 1, 64), np.zeros(64)], axis=1)
+    result = validate(env, candidates, repeats=16, seed=4, rounds=3)
+    assert result.rounds == [(64, 5), (16, 21), (4, 85)]  # 1024 // 3 rollouts a round
+    assert env.resets == [validation_seed(4, i) for i in range(3)]
+    assert validation_seed(4, 0) == validation_seed(4)  # round 0: the one-round seed
+    assert len(set(env.resets)) == 3
+    counts = result.counts
+    assert sorted(counts.tolist()).count(5 + 21 + 85) == 4  # the final four saw every round
+    assert (counts == 5).sum() == 48 and (counts == 5 + 21).sum() == 12
+    assert result.rollouts == 64 * 5 + 16 * 21 + 4 * 85 <= 64 * 16
+    # Who went on: the best by mean so far, so every finalist beat every candidate dropped.
+    first = np.array([r[:5].mean() for r in result.rewards])
+    assert first[counts > 5].min() >= first[counts == 5].max()
+    assert counts[result.index] == counts.max()
+    assert result.best_mean == pytest.approx(result.best_rewards.mean())
+    assert result.repeats == 5 + 21 + 85
+
+
+def test_validation_rounds_choose_better_than_one_round_at_the_same_budget():
+    # A search's pool: 60 mediocre candidates (mean 0.5) and 4 good ones (mean 1.0), unit
+    # noise, 1024 rollouts. One round gives each 16 (std error 0.25): a lucky mediocre one
+    # often wins. Successive halving spends most of the budget on the last few.
+    means = np.full(64, 0.5)
+    means[[5, 20, 40, 60]] = 1.0
+    candidates = np.stack([means, np.zeros(64)], axis=1)
+    one, halving = [], []
+    for seed in range(30):
+        one.append(means[validate(ArmsEnv(16, 2), candidates, 16, seed).index] == 1.0)
+        halving.append(means[validate(ArmsEnv(16, 2), candidates, 16, seed, rounds=4).index] == 1.0)
+    assert np.mean(halving) >= 0.95
+    assert np.mean(halving) > np.mean(one) + 0.1
+
+
+def test_round_sizes():
+    assert round_sizes(128, 32, 4) == [(128, 8), (32, 32), (8, 128), (2, 512)]
+    assert round_sizes(32, 128, 1) == [(32, 128)]
+    assert round_sizes(16, 8, 4) == [(16, 2), (4, 10), (1, 42)]  # a round of one is the last
+    assert round_sizes(2, 2, 4) == [(2, 1), (1, 2)]  # at least one rollout each
+    for bad in ({"candidates": 0}, {"repeats": -1}, {"rounds": 0}, {"rounds": 1.5}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            round_sizes(**{"candidates": 4, "repeats": 4, "rounds": 2, **bad})
 
 
 def test_validation_nan_counts_as_worst():
@@ -219,13 +279,23 @@ def test_validation_nan_counts_as_worst():
     assert result.nan_counts.tolist() == [3, 0, 0, 0]
     assert np.isnan(result.rewards[0]).all()
     assert result.index == 1
-    assert result.means[0] == pytest.approx(result.rewards[1:].min())  # scored as the worst
+    assert result.means[0] == pytest.approx(np.stack(result.rewards[1:]).min())  # the worst
 
 
 @pytest.mark.parametrize("repeats", [0, -1])
 def test_validation_rejects_bad_repeats(repeats):
     with pytest.raises(ValueError, match="repeats"):
         validate(QuadraticEnv(), np.zeros((2, 3)), repeats=repeats, seed=0)
+
+
+@pytest.mark.parametrize("rounds", [0, 2.5])
+def test_validation_rejects_bad_rounds(rounds, tmp_path):
+    with pytest.raises(ValueError, match="rounds"):
+        validate(QuadraticEnv(), np.zeros((2, 3)), repeats=2, seed=0, rounds=rounds)
+    env = QuadraticEnv()
+    with pytest.raises(ValueError, match="validation_rounds"):  # before any generation runs
+        make_run(tmp_path, "a", 2, env=env, validation_rounds=rounds)
+    assert env.steps == 0
 
 
 # --------------------------------------------------------------------------- checkpoint
@@ -279,7 +349,7 @@ def test_run_writes_files(tmp_path):
     assert summary["expected_reward"]["repeats"] == 8
     assert set(summary["timings"]) >= {"optimization_seconds", "validation_seconds"}
     # The result: validated over the pool of 4, 8 repeats each.
-    assert result.validation is not None and result.validation.rewards.shape == (4, 8)
+    assert result.validation is not None and np.stack(result.validation.rewards).shape == (4, 8)
     assert result.best_reward == result.validation.best_mean
     assert result.rollouts == 3 * 8 + 4 * 8
     best = [r["best_reward"] for r in result.history]
@@ -316,7 +386,8 @@ def test_resume_equals_uninterrupted(tmp_path):
     assert strip_timing(resumed.history) == strip_timing(full.history)
     np.testing.assert_array_equal(resumed.best_action, full.best_action)
     assert resumed.best_reward == full.best_reward
-    np.testing.assert_array_equal(resumed.validation.rewards, full.validation.rewards)
+    for a, b in zip(resumed.validation.rewards, full.validation.rewards, strict=True):
+        np.testing.assert_array_equal(a, b)
     a = load_checkpoint(tmp_path / "full" / "checkpoint.pkl")
     b = load_checkpoint(tmp_path / "split" / "checkpoint.pkl")
     np.testing.assert_array_equal(a["pool_x"], b["pool_x"])
@@ -437,7 +508,7 @@ def test_real_simify_env(tmp_path):
     finally:
         env.close()
     assert result.best_action.shape == (action_dim(env),)
-    assert result.validation.rewards.shape == (2, 4)
+    assert np.stack(result.validation.rewards).shape == (2, 4)
     assert np.isfinite(result.best_reward)
     assert len(result.history) == 2 and result.rollouts == 2 * 8 + 2 * 4
     for name in ("history.csv", "rewards.png", "run.json", "checkpoint.pkl"):
