@@ -71,8 +71,8 @@ class ValidationResult:
     """Outcome of :func:`validate`.
 
     Attributes:
-        index: Row of the chosen candidate (highest mean reward over its rollouts; first on
-            ties).
+        index: Row of the chosen candidate: of the last round's candidates, the highest mean
+            reward over all its rollouts (first on ties).
         action: ``(dim,)`` the chosen candidate.
         means: ``(K,)`` mean reward per candidate over all its rollouts, NaN rollouts scored as
             the worst (see :func:`validate`).
@@ -199,7 +199,9 @@ def validate(
             rewards[j].append(row.copy())
     joined = [np.concatenate(r) if r else np.empty(0) for r in rewards]
     means, stds = _scored_stats(rewards)
-    index = int(np.argmax(means))
+    # Among the last round's candidates only: one dropped after a lucky few rollouts may still
+    # show a higher mean than the finalists' means over hundreds.
+    index = int(alive[np.argmax(means[alive])])
     return ValidationResult(
         index=index,
         action=candidates[index].copy(),

@@ -246,6 +246,28 @@ def test_validation_rounds_halve_the_pool_and_keep_the_budget():
     assert result.repeats == 5 + 21 + 85
 
 
+class DriftEnv(QuadraticEnv):
+    """reward = a0 - (resets - 1): every candidate scores one less after each reset."""
+
+    def step(self, actions):
+        actions = np.asarray(actions, dtype=np.float64)
+        reward = actions[:, 0] - (len(self.resets) - 1)
+        done = np.ones(self.num_envs, dtype=bool)
+        return None, reward, done, ~done, {}
+
+
+def test_validation_chooses_among_the_last_round_only():
+    # Round 0 keeps 0.9 and 0.8 (of 8); round 1 scores them 1 less, so the dropped 0.7 shows
+    # a higher mean over its few rollouts, but only a finalist may be chosen.
+    env = DriftEnv(num_envs=8, dim=2)
+    candidates = np.stack([np.linspace(0.9, 0.2, 8), np.zeros(8)], axis=1)
+    result = validate(env, candidates, repeats=4, seed=0, rounds=2)
+    assert result.rounds == [(8, 2), (2, 8)]
+    assert result.means[2] == pytest.approx(0.7) and result.means[2] > result.means[:2].max()
+    assert result.index == 0 and result.counts[0] == 10
+    assert result.best_mean == pytest.approx((2 * 0.9 + 8 * -0.1) / 10)
+
+
 def test_validation_rounds_choose_better_than_one_round_at_the_same_budget():
     # A search's pool: 60 mediocre candidates (mean 0.5) and 4 good ones (mean 1.0), unit
     # noise, 1024 rollouts. One round gives each 16 (std error 0.25): a lucky mediocre one
