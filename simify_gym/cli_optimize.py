@@ -21,35 +21,46 @@ import numpy as np
 from simify_gym.files import atomic_write_text
 
 
+def _defaults(key: str) -> str:
+    """A flag's default per env id, from the search configs, for its help text."""
+    from simify_gym.search_configs import SEARCH_CONFIGS, SearchConfig
+
+    base = getattr(SearchConfig(), key)
+    own = [f"{i}: {getattr(c, key)}" for i, c in SEARCH_CONFIGS.items() if getattr(c, key) != base]
+    return f"default {base}" + (f" ({', '.join(own)})" if own else "")
+
+
 def add_commands(sub) -> None:
     """Register the two sub-commands on an argparse sub-parser collection."""
     opt = sub.add_parser("optimize", help="search the best arrangement and write a plan")
     opt.add_argument("env_id")
     opt.add_argument("--scene", default=None, help="scene directory (Simify-Scene only)")
     # Left out, these come from the env id's search config (simify_gym.search_configs).
-    opt.add_argument("--num-envs", type=int, default=None, help="population size (1024)")
-    opt.add_argument("--generations", type=int, default=None, help="(16)")
+    opt.add_argument(
+        "--num-envs", type=int, default=None, help=f"population size ({_defaults('num_envs')})"
+    )
+    opt.add_argument("--generations", type=int, default=None, help=_defaults("generations"))
     opt.add_argument("--optimizer", default="evo", help="evo, random or cma")
     opt.add_argument("--no-validation", action="store_true", help="skip the validation stage")
     opt.add_argument(
         "--validation-candidates",
         type=int,
         default=None,
-        help="final candidates validated (the task's config: 128)",
+        help=f"final candidates validated ({_defaults('validation_candidates')})",
     )
     opt.add_argument(
         "--validation-repeats",
         type=int,
         default=None,
         help="rollouts per candidate of a one-round validation; the rounds share"
-        " candidates x repeats rollouts (the task's config: 32)",
+        f" candidates x repeats rollouts ({_defaults('validation_repeats')})",
     )
     opt.add_argument(
         "--validation-rounds",
         type=int,
         default=None,
-        help="rounds of successive halving, each keeping the best quarter (the task's"
-        " config: 4; 1 is the paper's validation)",
+        help="rounds of successive halving, each keeping the best quarter; 1 is the"
+        f" paper's validation ({_defaults('validation_rounds')})",
     )
     opt.add_argument("--seed", type=int, default=0)
     opt.add_argument("--out", default=None, help="results folder (default results/ENV_ID)")

@@ -48,11 +48,13 @@ class SearchConfig:
 #: Configs of the built-in tasks; any other id (``Simify-Scene``) gets ``SearchConfig()``.
 SEARCH_CONFIGS: dict[str, SearchConfig] = {
     "Simify-Stacking": SearchConfig(
+        generations=32,
         height_mode="drop",
         why=(
             "a tower's heights depend on the order: with absolute heights an order change "
             "leaves every z wrong, with drop gaps each object lands on whatever is below it "
-            "(79.6 vs 74.1 % task score, 3 seeds each at 1024 x 16)"
+            "(79.6 vs 74.1 % task score, 3 seeds each at 1024 x 16); 32 generations instead "
+            "of 16 score 80.8 vs 79.7 % (5 seeds), about 70 s on 2 cores"
         ),
     ),
     "Simify-Cantilever": SearchConfig(
@@ -64,7 +66,13 @@ SEARCH_CONFIGS: dict[str, SearchConfig] = {
             "search score (80.2 vs 79.3 %, 5 seeds)"
         ),
     ),
-    "Simify-Dominoes": SearchConfig(),
+    "Simify-Dominoes": SearchConfig(
+        generations=32,
+        why=(
+            "32 generations instead of 16 score 96.0 +- 1.0 vs 94.7 +- 2.3 % (5 seeds) in "
+            "about 45 s on 2 cores, well inside the main job's 3 minutes"
+        ),
+    ),
 }
 
 
