@@ -153,7 +153,8 @@ def validate(
     reproducible and its noise differs from that of the search generations. A round's
     rollouts go through the evaluator in one population (repeat ``r`` of all its candidates,
     then repeat ``r + 1``, ...). The sizes of the rounds are :func:`round_sizes`; after each
-    round but the last, the best candidates by mean so far go on.
+    round but the last, the best candidates by mean so far go on; the winner is the last
+    round's candidate with the highest mean over all its rollouts.
 
     A NaN rollout (the simulation blew up) counts as the worst: it is scored as the lowest
     finite reward of the whole validation (``-inf`` if no rollout is finite), so a candidate
