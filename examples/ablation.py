@@ -64,17 +64,12 @@ def make_env(task: str, num_envs: int, workers: int):
     ).unwrapped
 
 
-def task_scores(env, rewards: np.ndarray) -> np.ndarray:
-    """Task score in % per rollout; a NaN (blown-up) rollout counts as the task minimum."""
-    return env.task.score(np.nan_to_num(np.asarray(rewards), nan=env.task.min_reward))
-
-
 def score_action(env, action: np.ndarray, repeats: int, seed: int) -> dict[str, float]:
     """Score one action over ``repeats`` noisy rollouts (env seed ``10_000 + seed``)."""
     start = time.perf_counter()
     optim.reset(env, EVAL_SEED_OFFSET + seed)
     rewards = optim.evaluate(env, np.tile(np.asarray(action, dtype=np.float64), (repeats, 1)))
-    scores = task_scores(env, rewards)
+    scores = env.task.rollout_scores(rewards)
     return {
         "score_mean": float(scores.mean()),
         "score_std": float(scores.std()),
@@ -120,9 +115,9 @@ def search_and_score(
         )
     if result.validation is not None:
         v = result.validation
-        expected = float(task_scores(env, v.best_rewards).mean())
+        expected = float(env.task.rollout_scores(v.best_rewards).mean())
     else:
-        expected = float(task_scores(env, np.array([result.best_reward]))[0])
+        expected = float(env.task.rollout_scores(np.array([result.best_reward]))[0])
     row = {
         "optimizer": optimizer_name,
         "validated": validate,

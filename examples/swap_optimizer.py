@@ -7,7 +7,6 @@ optimizer name works in place of ``"cma"`` (``optim.OPTIMIZERS``: ``evo``, ``ran
 import tempfile
 
 import gymnasium as gym
-import numpy as np
 
 import optim
 import simify_gym  # noqa: F401  (registers the Simify-* ids)
@@ -24,7 +23,7 @@ if __name__ == "__main__":  # the CPU workers start with spawn
         result = optim.run(env, optimizer, GENERATIONS, out, seed=SEED, progress=False)
     v = result.validation
     # task score % of the winner's validation rollouts (a NaN rollout counts as the task minimum)
-    scores = env.task.score(np.nan_to_num(v.best_rewards, nan=env.task.min_reward))
+    scores = env.task.rollout_scores(v.best_rewards)
     print(
         f"{ENV_ID}, CMA-ES {NUM_ENVS} x {GENERATIONS}: validated task score"
         f" {scores.mean():.1f} ± {scores.std():.1f} % ({result.rollouts} rollouts,"

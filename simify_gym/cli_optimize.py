@@ -268,9 +268,7 @@ def _optimize(args, env, evaluator, out: Path, start: float) -> int:
     _, _, _, _, info = env.step(np.repeat(result.best_action[None], env.num_envs, axis=0))
     env.placement_noise, env.rotation_noise = noise
     if result.validation is not None:
-        # A NaN (blown-up) rollout counts as the task minimum, as in ``simify evaluate``.
-        best = np.nan_to_num(result.validation.best_rewards, nan=env.task.min_reward)
-        per_rollout = env.task.score(best)
+        per_rollout = env.task.rollout_scores(result.validation.best_rewards)
     else:
         per_rollout = env.task.score(np.array([result.best_reward]))
     plan = make_plan(
@@ -377,7 +375,7 @@ def cmd_evaluate(args) -> int:
         start = time.perf_counter()
         rewards = optim.evaluate(env, np.repeat(action[None], args.repeats, axis=0))
         seconds = time.perf_counter() - start
-        scores = env.task.score(np.nan_to_num(rewards, nan=env.task.min_reward))
+        scores = env.task.rollout_scores(rewards)
     except PlanError as exc:
         print(f"simify: {exc}", file=sys.stderr)
         return 2

@@ -309,6 +309,17 @@ def test_blow_up_is_flagged_and_isolated(tower):
     env.close()
 
 
+@pytest.mark.parametrize("env_id", BUILTIN_IDS)
+def test_rollout_scores_count_a_nan_as_the_task_minimum(env_id):
+    env = exact(env_id, 1)
+    task = env.task
+    low, high = task.score_min, task.score_max
+    rewards = np.array([np.nan, low, (low + high) / 2, high, high + 1.0])
+    np.testing.assert_allclose(task.rollout_scores(rewards), [0.0, 0.0, 50.0, 100.0, 100.0])
+    np.testing.assert_array_equal(task.rollout_scores(rewards[1:]), task.score(rewards[1:]))
+    env.close()
+
+
 def test_workers_spread_copies(tower):
     env = make("Simify-Stacking", num_envs=6, placement_noise=0.0, num_workers=2).unwrapped
     env.reset(seed=0)

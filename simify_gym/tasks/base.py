@@ -66,6 +66,10 @@ class Task(ABC):
         )
         return 100.0 * np.clip(unit, 0.0, 1.0)
 
+    def rollout_scores(self, rewards: np.ndarray) -> np.ndarray:
+        """Task score in % per rollout; a NaN (blown-up) rollout counts as the task minimum."""
+        return self.score(np.nan_to_num(np.asarray(rewards, dtype=np.float64), nan=self.min_reward))
+
     def world_hulls(self, poses: np.ndarray) -> np.ndarray:
         """Hull vertices of every body moved to its pose, ``(N, B, V, 3)``."""
         return transform_points(poses, self.hull[None])
