@@ -187,17 +187,20 @@ def write_json(path: Path, data: Any) -> None:
     atomic_write_text(path, json.dumps(data, indent=2) + "\n")
 
 
+#: The ``--validation-*`` flags' keys, also fields of
+#: :class:`simify_gym.search_configs.SearchConfig`.
+VALIDATION_KEYS = ("validation_candidates", "validation_repeats", "validation_rounds")
+
+
 def validation_settings(args: argparse.Namespace, config) -> dict[str, int]:
     """The validation flags, each taken from the task's search config where not given."""
-    return {
-        key: getattr(args, key) if getattr(args, key) is not None else getattr(config, key)
-        for key in ("validation_candidates", "validation_repeats", "validation_rounds")
-    }
+    given = {key: getattr(args, key) for key in VALIDATION_KEYS}
+    return {key: getattr(config, key) if v is None else v for key, v in given.items()}
 
 
 def validation_flags(args: argparse.Namespace) -> tuple[int | None, ...]:
-    """The three ``--validation-*`` values as given (None: the task's config)."""
-    return args.validation_candidates, args.validation_repeats, args.validation_rounds
+    """The ``--validation-*`` values as given (None: the task's config)."""
+    return tuple(getattr(args, key) for key in VALIDATION_KEYS)
 
 
 def common_args(parser: argparse.ArgumentParser, seeds: int, out: Path) -> None:

@@ -62,8 +62,7 @@ def round_sizes(candidates: int, repeats: int, rounds: int) -> list[tuple[int, i
         counts.append(max(1, math.ceil(candidates / KEEP_DIVISOR**i)))
         if counts[-1] == 1:
             break  # the choice is made; more rounds would only roll the same candidate out
-    sizes = [(n, max(1, budget // len(counts) // n)) for n in counts]
-    return sizes
+    return [(n, max(1, budget // len(counts) // n)) for n in counts]
 
 
 @dataclass
@@ -176,17 +175,13 @@ def validate(
         ValueError: If ``repeats`` or ``rounds`` is not a positive integer, or ``candidates``
             is not a non-empty 2-D array.
     """
-    if int(repeats) != repeats or repeats <= 0:
-        raise ValueError(f"repeats must be a positive integer, got {repeats!r}")
-    if int(rounds) != rounds or rounds <= 0:
-        raise ValueError(f"rounds must be a positive integer, got {rounds!r}")
     candidates = np.asarray(candidates, dtype=np.float64)
     if candidates.ndim != 2 or candidates.shape[0] == 0:
         raise ValueError(f"candidates must have shape (K >= 1, dim), got {candidates.shape}")
     k = candidates.shape[0]
-    sizes = round_sizes(k, int(repeats), int(rounds))
+    sizes = round_sizes(k, repeats, rounds)  # checks repeats and rounds
     evaluator = as_evaluator(env)
-    rewards: list[list[np.ndarray]] = [[] for _ in range(k)]
+    rewards = [np.empty(0) for _ in range(k)]
     alive = np.arange(k)
     for i, (n, reps) in enumerate(sizes):
         if i:
@@ -197,8 +192,7 @@ def validate(
         flat = evaluator.evaluate(np.tile(candidates[alive], (reps, 1)))
         block = flat.reshape(reps, alive.size).T
         for row, j in zip(block, alive):
-            rewards[j].append(row.copy())
-    joined = [np.concatenate(r) if r else np.empty(0) for r in rewards]
+            rewards[j] = np.concatenate([rewards[j], row])
     means, stds = _scored_stats(rewards)
     # Among the last round's candidates only: one dropped after a lucky few rollouts may still
     # show a higher mean than the finalists' means over hundreds.
@@ -208,27 +202,26 @@ def validate(
         action=candidates[index].copy(),
         means=means,
         stds=stds,
-        rewards=joined,
+        rewards=rewards,
         best_mean=float(means[index]),
         best_std=float(stds[index]),
-        nan_counts=np.array([int(np.isnan(r).sum()) for r in joined], dtype=int),
+        nan_counts=np.array([int(np.isnan(r).sum()) for r in rewards], dtype=int),
         seed=int(seed),
         rounds=[(int(n), int(r)) for n, r in sizes],
     )
 
 
-def _scored_stats(rewards: list[list[np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+def _scored_stats(rewards: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Mean and std per candidate with NaN scored as the lowest finite reward so far.
 
     A candidate without rollouts has mean ``-inf`` and std NaN.
     """
-    joined = [np.concatenate(r) if r else np.empty(0) for r in rewards]
-    every = np.concatenate(joined)
+    every = np.concatenate(rewards)
     finite = every[np.isfinite(every)]
     worst = float(finite.min()) if finite.size else -np.inf
-    means = np.full(len(joined), -np.inf)
-    stds = np.full(len(joined), np.nan)
-    for j, r in enumerate(joined):
+    means = np.full(len(rewards), -np.inf)
+    stds = np.full(len(rewards), np.nan)
+    for j, r in enumerate(rewards):
         if r.size:
             scored = np.where(np.isnan(r), worst, r)
             means[j] = scored.mean()
