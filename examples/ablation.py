@@ -3,8 +3,9 @@
 Run: ``python examples/ablation.py [--seeds 5] [--eval-repeats 2048] [--workers N]``.
 
 Each task is searched with its config (:mod:`simify_gym.search_configs`: population,
-generations and height mode; ``--num-envs`` / ``--generations`` override them). Methods (all
-with the same search budget per task, ``num_envs`` x ``generations`` rollouts, in the same env):
+generations, height mode and drop gaps; ``--num-envs`` / ``--generations`` override them).
+Methods (all with the same search budget per task, ``num_envs`` x ``generations`` rollouts, in
+the same env):
 
 * ``random``: uniform random arrangements (poses and orders; the paper's MeshGen-Rand), the
   best single rollout is chosen;
@@ -57,10 +58,14 @@ RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def make_env(task: str, num_envs: int, workers: int):
-    """The unwrapped batched env of a task, with its search config's height mode."""
-    height_mode = search_config(TASKS[task]).height_mode
+    """The unwrapped batched env of a task, with its search config's height mode and gaps."""
+    config = search_config(TASKS[task])
     return gym.make(
-        TASKS[task], num_envs=num_envs, num_workers=workers, height_mode=height_mode
+        TASKS[task],
+        num_envs=num_envs,
+        num_workers=workers,
+        height_mode=config.height_mode,
+        drop_gap=config.drop_gap,
     ).unwrapped
 
 

@@ -90,6 +90,13 @@ def add_commands(sub) -> None:
         choices=["absolute", "drop"],
         help="z as a height or as a drop gap (default: the task's config; drop for Stacking)",
     )
+    opt.add_argument(
+        "--drop-gap",
+        default=None,
+        metavar="LOW,HIGH",
+        help="range of the drop gap above the surface below (m), with --height-mode drop"
+        f" ({_defaults('drop_gap')})",
+    )
     opt.add_argument("--sim-backend", default="auto", choices=["auto", "cpu", "gpu"])
     opt.add_argument("--quiet", action="store_true", help="no progress bar")
     opt.set_defaults(func=cmd_optimize)
@@ -111,6 +118,19 @@ def add_commands(sub) -> None:
         " arm's measured precision",
     )
     ev.set_defaults(func=cmd_evaluate)
+
+
+def _drop_gap(text: str | None, default: tuple[float, float]) -> tuple[float, float]:
+    """``--drop-gap LOW,HIGH`` (m), or the task config's range where the flag is left out."""
+    if text is None:
+        return tuple(default)
+    try:
+        low, high = (float(v) for v in text.split(","))
+    except ValueError:
+        raise SystemExit(f"simify: --drop-gap must be LOW,HIGH (m), got {text!r}") from None
+    if not 0 <= low < high:
+        raise SystemExit(f"simify: --drop-gap must satisfy 0 <= LOW < HIGH, got {text!r}")
+    return low, high
 
 
 def _processes(requested: int | None, backend: str, default: int | None = None) -> int:
@@ -144,6 +164,7 @@ def _evaluator(args, env):
         sim_backend=args.sim_backend,
         num_workers=_processes(args.processes, args.sim_backend, default=1),
         height_mode=args.height_mode,
+        drop_gap=args.drop_gap,
     )
     evaluator = RayEvaluator(factory, workers, num_cpus_per_worker=1)
     try:
@@ -184,6 +205,7 @@ def cmd_optimize(args) -> int:
     ):
         if getattr(args, key) is None:
             setattr(args, key, getattr(config, key))
+    args.drop_gap = _drop_gap(args.drop_gap, config.drop_gap)
     if min(args.validation_candidates, args.validation_repeats, args.validation_rounds) < 1:
         raise SystemExit(
             "simify: --validation-candidates, --validation-repeats and --validation-rounds"
@@ -217,6 +239,7 @@ def cmd_optimize(args) -> int:
                 sim_backend=args.sim_backend,
                 num_workers=1 if on_ray else _processes(args.processes, args.sim_backend),
                 height_mode=args.height_mode,
+                drop_gap=args.drop_gap,
             )
             stack.callback(env.close)
             evaluator = stack.enter_context(_evaluator(args, env))
@@ -334,7 +357,13 @@ def cmd_evaluate(args) -> int:
     """Score a plan over noisy rollouts, rescaled to a task score in %."""
     import optim
     from simify_gym.cli import make_env
-    from simify_gym.plan import PlanError, check_plan_scene, load_plan, plan_to_action
+    from simify_gym.plan import (
+        PlanError,
+        check_plan_scene,
+        load_plan,
+        plan_drop_gap,
+        plan_to_action,
+    )
 
     if args.repeats <= 0 or args.num_envs <= 0:
         raise SystemExit("simify: --repeats and --num-envs must be positive")
@@ -366,6 +395,7 @@ def cmd_evaluate(args) -> int:
         # search (a robot's force-guarded descent does the same); any other plan replays its
         # absolute goal poses.
         height_mode="drop" if plan["height_mode"] == "drop" and "action" in plan else "absolute",
+        drop_gap=plan_drop_gap(plan),
         **noise,
     )
     try:

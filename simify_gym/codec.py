@@ -37,6 +37,9 @@ class Arrangement:
 
 
 HEIGHT_MODES = ("absolute", "drop")
+#: ``(low, high)`` range of a drop gap (m) unless an env or search config names its own. Plans
+#: that do not record their range were searched with this one, so it stays as it is.
+DEFAULT_DROP_GAP = (0.002, 0.05)
 
 
 class ArrangementCodec:
@@ -54,7 +57,7 @@ class ArrangementCodec:
         self,
         scene: SceneSpec,
         height_mode: str = "absolute",
-        drop_gap: tuple[float, float] = (0.002, 0.05),
+        drop_gap: tuple[float, float] = DEFAULT_DROP_GAP,
     ):
         if height_mode not in HEIGHT_MODES:
             raise ValueError(

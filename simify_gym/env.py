@@ -28,7 +28,7 @@ from gymnasium.utils import seeding
 from mani_skill.envs.sapien_env import BaseEnv
 from scipy.special import ndtri
 
-from simify_gym.codec import Arrangement, ArrangementCodec
+from simify_gym.codec import DEFAULT_DROP_GAP, Arrangement, ArrangementCodec
 from simify_gym.geometry import perturb_poses
 from simify_gym.heights import DropHeights
 from simify_gym.penetration import PenetrationCheck
@@ -125,7 +125,7 @@ class ArrangementEnv(BaseEnv):
         num_workers: int = 1,
         max_copies: int = 128,
         height_mode: str = "absolute",
-        drop_gap: tuple[float, float] = (0.002, 0.05),
+        drop_gap: tuple[float, float] = DEFAULT_DROP_GAP,
         sim_freq: int = 60,
         max_penetration: float | None = 0.02,
         **kwargs: Any,

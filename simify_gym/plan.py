@@ -22,7 +22,7 @@ from typing import Any
 import jsonschema
 import numpy as np
 
-from simify_gym.codec import Arrangement
+from simify_gym.codec import DEFAULT_DROP_GAP, Arrangement
 from simify_gym.errors import FileFieldError
 from simify_gym.files import atomic_write_text, find_non_finite, json_path
 from simify_gym.geometry import quat_angle
@@ -143,6 +143,8 @@ def make_plan(
         "action": [float(v) for v in np.clip(_as_numpy(action).reshape(-1), -1.0, 1.0)],
         "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }
+    if env.height_mode == "drop":
+        plan["drop_gap"] = [float(v) for v in env.drop_gap]
     if notes is not None:
         plan["notes"] = str(notes)
     validate_plan(plan)
@@ -370,6 +372,14 @@ def plan_to_action(
     return action
 
 
+def plan_drop_gap(plan: dict[str, Any]) -> tuple[float, float]:
+    """The drop-gap range (m) a plan's action was searched with.
+
+    Plans written before the range was recorded were all searched with the default.
+    """
+    return tuple(float(v) for v in plan.get("drop_gap", DEFAULT_DROP_GAP))
+
+
 def _drop_action(
     plan: dict[str, Any],
     env: Any,
@@ -387,6 +397,14 @@ def _drop_action(
     if "action" not in plan:
         raise PlanError(
             plan_file, "action", "a drop plan needs its action to be replayed in drop mode"
+        )
+    if plan_drop_gap(plan) != tuple(env.drop_gap):
+        # The action's z entries are fractions of the gap range: another range, other heights.
+        raise PlanError(
+            plan_file,
+            "drop_gap",
+            f"the action's gaps lie in {list(plan_drop_gap(plan))} m but this env's drop gaps"
+            f" are {list(env.drop_gap)} m; build the env with drop_gap={plan_drop_gap(plan)}",
         )
     action = np.asarray(plan["action"], dtype=np.float64).reshape(1, -1)
     if action.shape[1] != env.codec.dim:

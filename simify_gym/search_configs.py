@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
+from simify_gym.codec import DEFAULT_DROP_GAP
+
 
 @dataclass(frozen=True)
 class SearchConfig:
@@ -19,6 +21,7 @@ class SearchConfig:
         generations: Generations of the search.
         height_mode: The env's z encoding, ``"absolute"`` (the paper's) or ``"drop"`` (a gap
             above the surface under the object, resolved at placement time).
+        drop_gap: ``(low, high)`` range of that gap (m), with ``height_mode="drop"``.
         validation_candidates: Final candidates re-evaluated by the validation stage.
         validation_repeats: Noisy rollouts per candidate of a one-round validation; the
             rounds share its budget, ``validation_candidates * validation_repeats``.
@@ -30,6 +33,7 @@ class SearchConfig:
     num_envs: int = 1024
     generations: int = 16
     height_mode: str = "absolute"
+    drop_gap: tuple[float, float] = DEFAULT_DROP_GAP
     # 128 x 32 in 4 rounds (128 x 8, 32 x 32, 8 x 128, 2 x 512) instead of the paper's one round
     # of 32 x 128, the same 4096 rollouts: 79.3 / 82.1 / 94.6 vs 78.8 / 79.5 / 93.4 % task
     # score on Stacking / Cantilever / Dominoes (5 seeds, the same searches). The pool's

@@ -10,6 +10,7 @@ import pytest
 
 from simify_gym.builtin import builtin_scene_dir
 from simify_gym.cli import main
+from simify_gym.search_configs import search_config
 
 
 def test_envs_lists_every_id(capsys):
@@ -88,6 +89,7 @@ def test_optimize_takes_the_task_config_and_evaluate_replays_a_drop_plan(tmp_pat
     assert main([*args, "--out", str(out), "--quiet"]) == 0
     plan = json.loads((out / "plan.json").read_text())
     assert plan["height_mode"] == "drop" and len(plan["action"]) == 12
+    assert plan["drop_gap"] == list(search_config("Simify-Stacking").drop_gap)
     assert plan["optimizer"]["popsize"] == 4
     # The config's 4 rounds of successive halving on a pool of 2: both once, then the better
     # one twice more (3 rollouts behind its expectation).
@@ -110,6 +112,13 @@ def test_optimize_takes_the_task_config_and_evaluate_replays_a_drop_plan(tmp_pat
     absolute = tmp_path / "abs"
     assert main([*args, "--height-mode", "absolute", "--out", str(absolute), "--quiet"]) == 0
     assert json.loads((absolute / "plan.json").read_text())["height_mode"] == "absolute"
+    # Another gap range: the plan records it, and evaluate builds its env with it (a replay
+    # in the default range would refuse the plan).
+    wide = tmp_path / "wide"
+    assert main([*args, "--drop-gap", "0.001,0.08", "--out", str(wide), "--quiet"]) == 0
+    assert json.loads((wide / "plan.json").read_text())["drop_gap"] == [0.001, 0.08]
+    evaluate[1] = str(wide / "plan.json")
+    assert main([*evaluate, "--processes", "1"]) == 0
 
 
 def test_optimize_rejects_bad_budgets_and_optimizers(tmp_path):
@@ -121,6 +130,13 @@ def test_optimize_rejects_bad_budgets_and_optimizers(tmp_path):
     for flag in ("--validation-candidates", "--validation-repeats", "--validation-rounds"):
         with pytest.raises(SystemExit, match="--validation-rounds must be >= 1"):
             main([*base, flag, "0"])
+    for bad, message in (
+        ("2mm,5cm", "LOW,HIGH"),
+        ("0.05", "LOW,HIGH"),
+        ("0.05,0.01", "LOW < HIGH"),
+    ):
+        with pytest.raises(SystemExit, match=f"--drop-gap must .*{message}"):
+            main([*base, "--drop-gap", bad])
     assert not (tmp_path / "x").exists()
 
 

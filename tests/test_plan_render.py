@@ -14,6 +14,7 @@ from matplotlib import image as mpimg
 import simify_gym
 from simify_gym import load_scene
 from simify_gym.builtin import builtin_scene_dir
+from simify_gym.codec import DEFAULT_DROP_GAP
 from simify_gym.geometry import quat_angle
 from simify_gym.plan import (
     PlanError,
@@ -22,6 +23,7 @@ from simify_gym.plan import (
     make_plan,
     plan_to_action,
     schema,
+    validate_plan,
     write_plan,
 )
 from simify_gym.render import render_arrangement
@@ -165,6 +167,15 @@ def test_drop_mode_takes_the_resolved_heights(env, action):
             plan_to_action(other, drop)
         with pytest.raises(ValueError, match="absolute"):
             plan_to_action({**plan, "height_mode": "absolute"}, drop)
+        # The action's gaps are fractions of the plan's range: another range is refused, and
+        # a plan from before the range was recorded was searched with the default.
+        assert plan["drop_gap"] == list(DEFAULT_DROP_GAP)
+        with pytest.raises(PlanError) as err:
+            plan_to_action({**plan, "drop_gap": [0.002, 0.01]}, drop, plan_file="p.json")
+        assert err.value.field == "drop_gap" and "0.01" in err.value.reason
+        old = {k: v for k, v in plan.items() if k != "drop_gap"}
+        validate_plan(old)
+        np.testing.assert_allclose(plan_to_action(old, drop)[0], np.clip(action[0], -1, 1))
         # The absolute env replays the resolved heights.
         replayed = env.decode(plan_to_action(plan, env)).poses[0]
         np.testing.assert_allclose(replayed[:, 2], goals[:, 2], atol=1e-9)

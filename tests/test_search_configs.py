@@ -16,6 +16,8 @@ def test_every_env_id_has_a_usable_config(env_id):
     assert isinstance(config, SearchConfig)
     assert config.num_envs >= 2 and config.generations >= 1
     assert config.height_mode in HEIGHT_MODES
+    low, high = config.drop_gap
+    assert 0 <= low < high <= 0.1  # the codec's condition; a gap over 10 cm is a throw
     sizes = round_sizes(
         config.validation_candidates, config.validation_repeats, config.validation_rounds
     )
