@@ -25,9 +25,16 @@ def _defaults(key: str) -> str:
     """A flag's default per env id, from the search configs, for its help text."""
     from simify_gym.search_configs import SEARCH_CONFIGS, SearchConfig
 
+    def text(value) -> str:  # a range as the flag takes it, LOW,HIGH
+        return ",".join(map(str, value)) if isinstance(value, tuple) else str(value)
+
     base = getattr(SearchConfig(), key)
-    own = [f"{i}: {getattr(c, key)}" for i, c in SEARCH_CONFIGS.items() if getattr(c, key) != base]
-    return f"default {base}" + (f" ({', '.join(own)})" if own else "")
+    own = [
+        f"{env_id}: {text(getattr(config, key))}"
+        for env_id, config in SEARCH_CONFIGS.items()
+        if getattr(config, key) != base
+    ]
+    return f"default {text(base)}" + (f" ({', '.join(own)})" if own else "")
 
 
 def add_commands(sub) -> None:
@@ -88,7 +95,7 @@ def add_commands(sub) -> None:
         "--height-mode",
         default=None,
         choices=["absolute", "drop"],
-        help="z as a height or as a drop gap (default: the task's config; drop for Stacking)",
+        help=f"z as a height or as a drop gap ({_defaults('height_mode')})",
     )
     opt.add_argument(
         "--drop-gap",

@@ -181,3 +181,14 @@ def test_resume_without_or_with_a_broken_checkpoint_fails_clearly(tmp_path, caps
     assert main(args) == 2
     assert "cannot resume" in capsys.readouterr().err
     assert (out / "checkpoint.pkl").read_bytes() == b"not a pickle"  # left as it was
+
+
+def test_optimize_help_names_each_task_config(capsys, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "1000")  # argparse wraps help at the terminal's width
+    with pytest.raises(SystemExit) as exit_:
+        main(["optimize", "--help"])
+    assert exit_.value.code == 0
+    text = capsys.readouterr().out
+    low, high = search_config("Simify-Stacking").drop_gap
+    assert f"Simify-Stacking: {low},{high}" in text
+    assert f"Simify-Dominoes: {search_config('Simify-Dominoes').generations}" in text
