@@ -49,32 +49,44 @@ class SearchConfig:
         return asdict(self)
 
 
+#: Drop gaps of Stacking and Cantilever (m): released 2-5 mm above the surface below, as an
+#: arm lowers an object until it nearly touches. A gap of centimetres only adds a fall, and
+#: single rollouts cannot tell it apart from the noise: the search chose 4-5 cm gaps that cost
+#: a hand-built tower 3 points.
+RELEASE_GAP = (0.002, 0.005)
+
 #: Configs of the built-in tasks; any other id (``Simify-Scene``) gets ``SearchConfig()``.
 SEARCH_CONFIGS: dict[str, SearchConfig] = {
     "Simify-Stacking": SearchConfig(
         generations=32,
         height_mode="drop",
+        drop_gap=RELEASE_GAP,
         why=(
             "a tower's heights depend on the order: with absolute heights an order change "
             "leaves every z wrong, with drop gaps each object lands on whatever is below it "
             "(79.6 vs 74.1 % task score, 3 seeds each at 1024 x 16); 32 generations instead "
-            "of 16 score 80.8 vs 79.7 % (5 seeds), about 70 s on 2 cores"
+            "of 16 score 80.8 vs 79.7 % (5 seeds), about 70 s on 2 cores; gaps of 2-5 mm "
+            "instead of 2 mm-5 cm score 82.3 vs 80.8 % on seeds 0-4 and 83.5 vs 79.3 % on "
+            "seeds 5-9"
         ),
     ),
     "Simify-Cantilever": SearchConfig(
         height_mode="drop",
+        drop_gap=RELEASE_GAP,
         why=(
             "absolute heights let the search release the box 10 cm above the support, which "
             "the simulation forgives and an arm does not (3 of 10 executions tipped it over "
-            "the edge); drop gaps keep releases within 5 cm of the surface below at the same "
-            "search score (80.2 vs 79.3 %, 5 seeds)"
+            "the edge); drop gaps keep releases near the surface below at the same search "
+            "score (80.2 vs 79.3 %, 5 seeds); gaps of 2-5 mm instead of 2 mm-5 cm score 84.1 "
+            "vs 81.9 % on seeds 0-4 and 83.9 vs 82.6 % on seeds 5-9"
         ),
     ),
     "Simify-Dominoes": SearchConfig(
-        generations=32,
+        generations=48,
         why=(
-            "32 generations instead of 16 score 96.0 +- 1.0 vs 94.7 +- 2.3 % (5 seeds) in "
-            "about 45 s on 2 cores, well inside the main job's 3 minutes"
+            "48 generations instead of 16 score 96.8 +- 0.9 vs 94.7 +- 2.3 % (5 seeds; 32 "
+            "generations: 96.0 +- 1.0) in about 60 s on 2 cores, inside the main job's "
+            "3 minutes"
         ),
     ),
 }
