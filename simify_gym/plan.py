@@ -182,7 +182,8 @@ def validate_plan(plan: Any, plan_file: str | os.PathLike = _UNNAMED) -> None:
     """Check a plan against the schema and for consistency.
 
     Beyond the schema: every number is finite, ``order`` lists the names of ``objects`` in
-    the same order, object names are unique and every goal quaternion has unit length.
+    the same order, object names are unique, a ``drop_gap`` range is increasing and every goal
+    quaternion has unit length.
 
     Args:
         plan: The plan (as loaded from JSON).
@@ -215,6 +216,10 @@ def validate_plan(plan: Any, plan_file: str | os.PathLike = _UNNAMED) -> None:
             plan_file,
             "order",
             f"order {plan['order']} must list the objects in placement order, {names}",
+        )
+    if "drop_gap" in plan and not plan["drop_gap"][0] < plan["drop_gap"][1]:
+        raise PlanError(
+            plan_file, "drop_gap", f"must be [low, high] with low < high, got {plan['drop_gap']}"
         )
     for i, obj in enumerate(plan["objects"]):
         norm = math.sqrt(sum(v * v for v in obj["goal_pose"]["q"]))

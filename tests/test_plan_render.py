@@ -173,6 +173,9 @@ def test_drop_mode_takes_the_resolved_heights(env, action):
         with pytest.raises(PlanError) as err:
             plan_to_action({**plan, "drop_gap": [0.002, 0.01]}, drop, plan_file="p.json")
         assert err.value.field == "drop_gap" and "0.01" in err.value.reason
+        with pytest.raises(PlanError) as err:
+            validate_plan({**plan, "drop_gap": [0.05, 0.002]}, "p.json")
+        assert err.value.field == "drop_gap" and "low < high" in err.value.reason
         old = {k: v for k, v in plan.items() if k != "drop_gap"}
         validate_plan(old)
         np.testing.assert_allclose(plan_to_action(old, drop)[0], np.clip(action[0], -1, 1))
