@@ -111,6 +111,7 @@ def run(
     validate_results: bool = True,
     resume: bool = False,
     progress: bool = True,
+    action_encoding: dict[str, Any] | None = None,
 ) -> RunResult:
     """Optimise the env's reward for ``generations`` generations, then validate.
 
@@ -141,13 +142,17 @@ def run(
             pool and run the generations still missing; a finished run only re-validates.
         progress: Show a tqdm progress bar (with the evaluator's fields: on Ray, the workers
             alive and the rollouts/s of each).
+        action_encoding: What the env's actions mean beyond their size (plain JSON values,
+            e.g. a height encoding and its range), kept in the checkpoint: a resume refuses
+            a checkpoint written with another, whose population would decode differently.
 
     Returns:
         The :class:`RunResult`.
 
     Raises:
         ValueError: Bad arguments, an optimizer whose ``dim`` is not the env's action size, or
-            (on resume) a checkpoint of another seed, optimizer or action size.
+            (on resume) a checkpoint of another seed, optimizer, action size or action
+            encoding.
         CheckpointError: On resume, if the checkpoint is missing, corrupt or incomplete; the
             file is left as it is.
     """
@@ -188,6 +193,7 @@ def run(
         "validation_repeats": int(validation_repeats),
         "validation_rounds": int(validation_rounds),
         "validate_results": bool(validate_results),
+        "action_encoding": action_encoding,
     }
 
     history: list[dict[str, Any]] = []
@@ -315,7 +321,7 @@ def _restore(
     if missing:
         raise CheckpointError(f"checkpoint {path}: incomplete, missing {', '.join(missing)}")
     old = state["settings"]
-    for key in ("optimizer", "dim", "popsize", "seed"):
+    for key in ("optimizer", "dim", "popsize", "seed", "action_encoding"):
         if old.get(key) != settings[key]:
             raise ValueError(
                 f"checkpoint {path} was written by a run with {key}={old.get(key)!r}; "

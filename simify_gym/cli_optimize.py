@@ -284,6 +284,10 @@ def _optimize(args, env, evaluator, out: Path, start: float) -> int:
             validate_results=not args.no_validation,
             resume=args.resume,
             progress=not args.quiet,
+            action_encoding={
+                "height_mode": args.height_mode,
+                "drop_gap": list(args.drop_gap) if args.height_mode == "drop" else None,
+            },
         )
     except (optim.CheckpointError, ValueError) as exc:
         if not args.resume:

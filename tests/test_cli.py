@@ -79,6 +79,9 @@ def test_optimize_then_evaluate_end_to_end(tmp_path, capsys):
     assert summary["placement_noise"] == {"position_std": 0.01, "rotation_std": 0.02}
     # Resume a finished run: it re-validates and writes the plan again.
     assert main([*args, "--resume"]) == 0
+    # ... but not in another height encoding: its population would decode differently.
+    assert main([*args, "--resume", "--drop-gap", "0.002,0.02"]) == 2
+    assert "action_encoding" in capsys.readouterr().err
 
 
 def test_optimize_takes_the_task_config_and_evaluate_replays_a_drop_plan(tmp_path):

@@ -469,6 +469,18 @@ def test_resume_with_other_seed_is_refused(tmp_path):
         run(env, HillClimber(3, 8, seed=11), 4, tmp_path / "a", seed=6, resume=True, progress=False)
 
 
+def test_resume_with_another_action_encoding_is_refused(tmp_path):
+    encoding = {"height_mode": "drop", "drop_gap": [0.002, 0.005]}
+    make_run(tmp_path, "a", 2, action_encoding=encoding)
+    checkpoint = (tmp_path / "a" / "checkpoint.pkl").read_bytes()
+    other = {**encoding, "drop_gap": [0.002, 0.05]}
+    with pytest.raises(ValueError, match="action_encoding"):
+        make_run(tmp_path, "a", 4, resume=True, action_encoding=other)
+    assert (tmp_path / "a" / "checkpoint.pkl").read_bytes() == checkpoint  # left as it was
+    resumed = make_run(tmp_path, "a", 4, resume=True, action_encoding=dict(encoding))
+    assert len(resumed.history) == 4
+
+
 def test_nan_rewards_are_reported(tmp_path):
     env = QuadraticEnv(nan_every=5)
     result = make_run(tmp_path, "a", 4, env=env, validate_results=False)
