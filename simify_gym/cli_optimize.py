@@ -129,15 +129,18 @@ def add_commands(sub) -> None:
 
 def _drop_gap(text: str | None, default: tuple[float, float]) -> tuple[float, float]:
     """``--drop-gap LOW,HIGH`` (m), or the task config's range where the flag is left out."""
+    from simify_gym.codec import check_drop_gap
+
     if text is None:
         return tuple(default)
     try:
         low, high = (float(v) for v in text.split(","))
     except ValueError:
         raise SystemExit(f"simify: --drop-gap must be LOW,HIGH (m), got {text!r}") from None
-    if not 0 <= low < high:
-        raise SystemExit(f"simify: --drop-gap must satisfy 0 <= LOW < HIGH, got {text!r}")
-    return low, high
+    try:
+        return check_drop_gap((low, high))
+    except ValueError:
+        raise SystemExit(f"simify: --drop-gap must satisfy 0 <= LOW < HIGH, got {text!r}") from None
 
 
 def _processes(requested: int | None, backend: str, default: int | None = None) -> int:
@@ -284,10 +287,7 @@ def _optimize(args, env, evaluator, out: Path, start: float) -> int:
             validate_results=not args.no_validation,
             resume=args.resume,
             progress=not args.quiet,
-            action_encoding={
-                "height_mode": args.height_mode,
-                "drop_gap": list(args.drop_gap) if args.height_mode == "drop" else None,
-            },
+            action_encoding=env.action_encoding(),
         )
     except (optim.CheckpointError, ValueError) as exc:
         if not args.resume:

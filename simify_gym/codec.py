@@ -42,6 +42,21 @@ HEIGHT_MODES = ("absolute", "drop")
 DEFAULT_DROP_GAP = (0.002, 0.05)
 
 
+def check_drop_gap(drop_gap) -> tuple[float, float]:
+    """A drop-gap range as ``(low, high)`` floats (m).
+
+    Raises:
+        ValueError: Not two numbers with ``0 <= low < high``.
+    """
+    try:
+        low, high = (float(v) for v in drop_gap)
+    except (TypeError, ValueError):
+        raise ValueError(f"drop_gap must be (low, high), got {drop_gap!r}") from None
+    if not 0 <= low < high:
+        raise ValueError(f"drop_gap must satisfy 0 <= low < high, got {(low, high)}")
+    return low, high
+
+
 class ArrangementCodec:
     """Maps flat actions to arrangements of one scene and back.
 
@@ -63,8 +78,7 @@ class ArrangementCodec:
             raise ValueError(
                 f"unknown height_mode {height_mode!r}; choose one of {list(HEIGHT_MODES)}"
             )
-        if not (0 <= drop_gap[0] < drop_gap[1]):
-            raise ValueError(f"drop_gap must satisfy 0 <= low < high, got {tuple(drop_gap)}")
+        drop_gap = check_drop_gap(drop_gap)
         task = scene.task
         self.height_mode = height_mode
         self.free_dofs = task.free_dofs
@@ -73,7 +87,7 @@ class ArrangementCodec:
         self.dim = self.num_objects * self.width
         bounds = dict(task.bounds)
         if height_mode == "drop":
-            bounds["z"] = tuple(float(v) for v in drop_gap)
+            bounds["z"] = drop_gap
         self.low = np.array([bounds[d][0] for d in self.free_dofs], dtype=np.float64)
         self.high = np.array([bounds[d][1] for d in self.free_dofs], dtype=np.float64)
         # Base dof values per object: task.fixed, else the object's initial pose.

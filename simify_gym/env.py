@@ -387,6 +387,14 @@ class ArrangementEnv(BaseEnv):
             self._penetration,
         )
 
+    def action_encoding(self) -> dict:
+        """What an action means beyond its size: the height mode and drop-gap range (or None).
+
+        ``optim.run`` keeps it in the checkpoint and refuses to resume with another.
+        """
+        drop = self.height_mode == "drop"
+        return {"height_mode": self.height_mode, "drop_gap": list(self.drop_gap) if drop else None}
+
     def worker_kwargs(self) -> dict:
         """Keyword arguments that rebuild this env's physics in another process."""
         return {

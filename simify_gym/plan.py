@@ -22,7 +22,7 @@ from typing import Any
 import jsonschema
 import numpy as np
 
-from simify_gym.codec import DEFAULT_DROP_GAP, Arrangement
+from simify_gym.codec import DEFAULT_DROP_GAP, Arrangement, check_drop_gap
 from simify_gym.errors import FileFieldError
 from simify_gym.files import atomic_write_text, find_non_finite, json_path
 from simify_gym.geometry import quat_angle
@@ -217,10 +217,11 @@ def validate_plan(plan: Any, plan_file: str | os.PathLike = _UNNAMED) -> None:
             "order",
             f"order {plan['order']} must list the objects in placement order, {names}",
         )
-    if "drop_gap" in plan and not plan["drop_gap"][0] < plan["drop_gap"][1]:
-        raise PlanError(
-            plan_file, "drop_gap", f"must be [low, high] with low < high, got {plan['drop_gap']}"
-        )
+    if "drop_gap" in plan:
+        try:
+            check_drop_gap(plan["drop_gap"])
+        except ValueError as exc:
+            raise PlanError(plan_file, "drop_gap", str(exc)) from None
     for i, obj in enumerate(plan["objects"]):
         norm = math.sqrt(sum(v * v for v in obj["goal_pose"]["q"]))
         if abs(norm - 1.0) > 1e-3:
@@ -403,13 +404,14 @@ def _drop_action(
         raise PlanError(
             plan_file, "action", "a drop plan needs its action to be replayed in drop mode"
         )
-    if plan_drop_gap(plan) != tuple(env.drop_gap):
+    searched = plan_drop_gap(plan)
+    if searched != tuple(env.drop_gap):
         # The action's z entries are fractions of the gap range: another range, other heights.
         raise PlanError(
             plan_file,
             "drop_gap",
-            f"the action's gaps lie in {list(plan_drop_gap(plan))} m but this env's drop gaps"
-            f" are {list(env.drop_gap)} m; build the env with drop_gap={plan_drop_gap(plan)}",
+            f"the action's gaps lie in {list(searched)} m but this env's drop gaps are"
+            f" {list(env.drop_gap)} m; build the env with drop_gap={searched}",
         )
     action = np.asarray(plan["action"], dtype=np.float64).reshape(1, -1)
     if action.shape[1] != env.codec.dim:
