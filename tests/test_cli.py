@@ -195,3 +195,14 @@ def test_optimize_help_names_each_task_config(capsys, monkeypatch):
     low, high = search_config("Simify-Stacking").drop_gap
     assert f"Simify-Stacking: {low},{high}" in text
     assert f"Simify-Dominoes: {search_config('Simify-Dominoes').generations}" in text
+
+
+def test_optimize_names_the_valid_env_ids_and_evaluate_a_missing_plan(tmp_path, capsys):
+    out = tmp_path / "x"
+    with pytest.raises(SystemExit, match="unknown env id 'Simify-Nope'; valid ids: Simify-"):
+        main(["optimize", "Simify-Nope", "--out", str(out), "--quiet"])
+    assert not out.exists()
+    missing = tmp_path / "no_plan.json"
+    assert main(["evaluate", str(missing)]) == 2
+    err = capsys.readouterr().err
+    assert "no_plan.json" in err and "does not exist" in err
