@@ -31,14 +31,14 @@ from pathlib import Path
 
 import numpy as np
 
-from robot.cli import add_perception_arguments
 from robot.drivers import make_driver
 from robot.executor import ExecuteConfig, Executor
 from robot.perception import parse_perception_noise
+from simify.cli import main as simify
+from simify.commands.execute import add_perception_arguments
 from simify_gym.builtin import builtin_scene_dir
-from simify_gym.cli import main as simify
-from simify_gym.plan import load_plan
-from simify_gym.scene_format import load_scene
+from simify_scene.plan_format import load_plan
+from simify_scene.scene_format import load_scene
 
 RESULTS = Path(__file__).resolve().parent / "results"
 TASKS = {

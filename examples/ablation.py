@@ -2,7 +2,7 @@
 
 Run: ``python examples/ablation.py [--seeds 5] [--eval-repeats 2048] [--workers N]``.
 
-Each task is searched with its config (:mod:`simify_gym.search_configs`: population,
+Each task is searched with its config (:mod:`simify.search_configs`: population,
 generations, height mode and drop gaps; ``--num-envs`` / ``--generations`` override them).
 Methods (all with the same search budget per task, ``num_envs`` x ``generations`` rollouts, in
 the same env):
@@ -36,8 +36,8 @@ import numpy as np
 
 import optim
 import simify_gym  # noqa: F401  (registers the Simify-* ids)
-from simify_gym.files import atomic_write_text
-from simify_gym.search_configs import search_config
+from simify.search_configs import search_config
+from simify_scene.files import atomic_write_text
 
 TASKS = {
     "stacking": "Simify-Stacking",
@@ -188,12 +188,12 @@ def markdown_table(summary: dict, tasks: list[str]) -> str:
 
 
 def write_json(path: Path, data: Any) -> None:
-    """Write JSON atomically (see :func:`simify_gym.files.atomic_write_text`)."""
+    """Write JSON atomically (see :func:`simify_scene.files.atomic_write_text`)."""
     atomic_write_text(path, json.dumps(data, indent=2) + "\n")
 
 
 #: The ``--validation-*`` flags' keys, also fields of
-#: :class:`simify_gym.search_configs.SearchConfig`.
+#: :class:`simify.search_configs.SearchConfig`.
 VALIDATION_KEYS = ("validation_candidates", "validation_repeats", "validation_rounds")
 
 

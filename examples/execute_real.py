@@ -29,9 +29,9 @@ from real2sim.registration import register
 from real2sim.segmentation import make_segmenter
 from robot.drivers import make_driver
 from robot.executor import ExecuteConfig, Executor, base_pose
-from simify_gym.geometry import matrix_to_pose
-from simify_gym.plan import check_plan_scene, load_plan
-from simify_gym.scene_format import load_scene
+from simify_scene.geometry import matrix_to_pose
+from simify_scene.plan_format import check_plan_scene, load_plan
+from simify_scene.scene_format import load_scene
 
 
 def realsense_frame(camera_pose: np.ndarray) -> RGBDFrame:

@@ -4,7 +4,7 @@ Run: ``python examples/reference_arrangements.py [--repeats 2048] [--workers N]`
 
 They tell how close the search comes to the best arrangements we know, under the same
 placement noise (1 cm, 0.02 rad) and the same scoring (``--repeats`` noisy rollouts, task
-score in %), in each task's search config (:mod:`simify_gym.search_configs`):
+score in %), in each task's search config (:mod:`simify.search_configs`):
 
 * Stacking, "tape, box, bottle": the tape roll flat on the table, the camera box on its end on
   the tape, the glass bottle upright on the box (0.39 m of the 0.44 m score range). The full

@@ -34,7 +34,7 @@ from ablation import (  # noqa: E402
     write_json,
 )
 
-from simify_gym.search_configs import search_config  # noqa: E402
+from simify.search_configs import search_config  # noqa: E402
 
 
 def summarize(runs: list[dict], tasks: list[str], sizes: list[int]) -> dict[str, dict]:

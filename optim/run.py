@@ -35,15 +35,10 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from optim.base import Optimizer
-from optim.checkpoint import (
-    CheckpointError,
-    atomic_write_bytes,
-    atomic_write_text,
-    load_checkpoint,
-    save_checkpoint,
-)
+from optim.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from optim.evaluators import Evaluator, as_evaluator
 from optim.validation import ValidationResult, validate
+from simify_scene.files import atomic_write_bytes, atomic_write_text, to_jsonable
 
 CHECKPOINT_NAME = "checkpoint.pkl"
 HISTORY_NAME = "history.csv"
@@ -299,7 +294,10 @@ def run(
         },
         "history_final": history[-1],
     }
-    atomic_write_text(out / SUMMARY_NAME, json.dumps(_jsonable(summary), indent=2) + "\n")
+    atomic_write_text(
+        out / SUMMARY_NAME,
+        json.dumps(to_jsonable(summary, nonfinite_as_none=True), indent=2) + "\n",
+    )
     return RunResult(
         best_action=np.asarray(best_action, dtype=np.float64).copy(),
         best_reward=float(best_reward),
@@ -421,20 +419,3 @@ def _plot(path: Path, history: list[dict[str, Any]], validated: float | None) ->
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     atomic_write_bytes(path, buf.getvalue())
-
-
-def _jsonable(x: Any) -> Any:
-    """Plain JSON values: numpy to Python, non-finite floats to ``None``."""
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, np.generic):
-        return _jsonable(x.item())
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if x is None or isinstance(x, (bool, int, str)):
-        return x
-    return str(x)

@@ -89,7 +89,7 @@ class DepthNoise:
             frame: The frame with exact depth (metres, NaN where nothing was hit).
             rng: A numpy Generator, or a seed for one (the same seed gives the same noise).
             normals: Optional ``(H, W, 3)`` surface normals, world frame when
-                ``frame.camera_pose`` is set (as :class:`real2sim.rendering.Rendered` gives
+                ``frame.camera_pose`` is set (as :class:`real2sim.rgbd_renderer.Rendered` gives
                 them), else camera frame; zeros where no surface. Enables the incidence-angle
                 noise and the grazing-angle dropout.
 

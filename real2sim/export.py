@@ -2,7 +2,7 @@
 
 Each object's mesh and convex parts arrive in the world frame (table top at z = 0); the scene
 stores them in the object's own frame, centred on its bounding box, with that centre as the
-initial pose. The folder is written by :func:`simify_gym.scene_writer.write_scene_dir`:
+initial pose. The folder is written by :func:`simify_scene.scene_writer.write_scene_dir`:
 assembled under a temporary name, loaded back, then renamed, so a failed export leaves nothing.
 """
 
@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 import trimesh
 
-from simify_gym.scene_format import FORMAT
-from simify_gym.scene_writer import write_scene_dir
+from simify_scene.scene_format import FORMAT
+from simify_scene.scene_writer import write_scene_dir
 
 TABLE_MARGIN = 0.15  # m of table beyond everything seen on it
 TABLE_THICKNESS = 0.05

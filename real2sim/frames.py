@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from simify_gym.errors import FileFieldError
+from simify_scene.errors import FileFieldError
 
 
 class Real2SimError(FileFieldError):

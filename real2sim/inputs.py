@@ -30,7 +30,7 @@ import numpy as np
 from PIL import Image
 
 from real2sim.frames import Intrinsics, Real2SimError, RGBDFrame
-from simify_gym.files import find_non_finite
+from simify_scene.files import find_non_finite
 
 INTRINSIC_FIELDS = ("fx", "fy", "cx", "cy", "width", "height")
 #: Median depths (metres) outside this range are taken for a wrong unit or scale.

@@ -26,7 +26,7 @@ import numpy as np
 import trimesh
 
 from real2sim.frames import Real2SimError
-from simify_gym.meshes import MIN_EXTENT_M
+from simify_scene.meshes import MIN_EXTENT_M
 
 log = logging.getLogger(__name__)
 

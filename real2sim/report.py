@@ -1,7 +1,7 @@
 """The real2sim report: numbered masks, each mesh beside its partial cloud, per-object numbers.
 
 Everything is drawn on the CPU: masks with OpenCV, meshes by ray casting
-(:mod:`real2sim.rendering`), the layout with matplotlib's Agg backend.
+(:mod:`real2sim.rgbd_renderer`), the layout with matplotlib's Agg backend.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from real2sim.frames import Intrinsics, RGBDFrame, look_at, transform  # noqa: E402
-from real2sim.rendering import render  # noqa: E402
+from real2sim.rgbd_renderer import render  # noqa: E402
 
 if TYPE_CHECKING:
     from real2sim.pipeline import ObjectResult, Real2SimResult

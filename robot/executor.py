@@ -35,9 +35,9 @@ from robot.motion import (
 )
 from robot.perception import NoisyPoses, RegisteredPoses, pose_surface_error, scene_camera
 from robot.trajectory import GRIPPER_OPEN, STAGES, ObjectMotion, Segment, TimedTrajectory
-from simify_gym.geometry import transform_points
-from simify_gym.scene_format import SceneSpec
 from simify_gym.tasks import SettledScene, make_task
+from simify_scene.geometry import transform_points
+from simify_scene.scene_format import SceneSpec
 
 #: The Panda's ready pose (Franka's: the hand 31 cm in front of the base, 49 cm up), rad.
 #: ManiSkill's rest keyframe holds the hand 62 cm out and 17 cm up, among the objects.

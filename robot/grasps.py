@@ -27,7 +27,7 @@ import trimesh
 
 from robot import gripper
 from robot.trajectory import GRIPPER_OPEN
-from simify_gym.geometry import matrix_to_pose, pose_to_matrix
+from simify_scene.geometry import matrix_to_pose, pose_to_matrix
 
 #: Weights of the quality terms; they sum to 1, so quality lies in [0, 1].
 WEIGHTS = {"antipodal": 0.35, "centring": 0.25, "depth": 0.2, "approach": 0.2}

@@ -5,8 +5,8 @@ placement noise a plan's expected score averages over (``plan.json``'s ``placeme
 :class:`NoisyPoses` models that: each time a pose is perceived it is perturbed by Gaussian noise
 — a position offset with ``position_std`` per axis (m) and a world-frame rotation vector with
 ``rotation_std`` per axis (rad), applied as the optimiser applies its placement noise
-(:func:`simify_gym.geometry.perturb_poses`) — from a seeded generator, so a run replays exactly. The
-driver, and the simulation behind it, keep the true poses.
+(:func:`simify_scene.geometry.perturb_poses`) — from a seeded generator, so a run replays
+exactly. The driver, and the simulation behind it, keep the true poses.
 
 :class:`RegisteredPoses` runs the real pipeline's pose estimate instead: a depth frame of the
 simulated scene from a fixed camera, with a depth sensor's noise, and ICP of each object's mesh
@@ -26,15 +26,15 @@ import trimesh
 from real2sim.depth_noise import DepthNoise
 from real2sim.frames import Intrinsics, RGBDFrame, look_at
 from real2sim.registration import register
-from real2sim.rendering import render
-from simify_gym.geometry import (
+from real2sim.rgbd_renderer import render
+from simify_scene.geometry import (
     matrix_to_pose,
     parse_noise_stds,
     perturb_poses,
     pose_to_matrix,
     transform_points,
 )
-from simify_gym.scene_format import SceneSpec
+from simify_scene.scene_format import SceneSpec
 
 
 def plan_noise(plan: dict[str, Any]) -> tuple[float, float]:

@@ -31,7 +31,7 @@ from robot.obstacles import (  # noqa: F401  (re-exported: the planner's world)
 )
 from robot.timing import JointLimits, panda_asset
 from robot.trajectory import GRIPPER_OPEN, PANDA_DOF
-from simify_gym.geometry import matrix_to_pose, pose_to_matrix
+from simify_scene.geometry import matrix_to_pose, pose_to_matrix
 
 #: ManiSkill's tabletop scenes: base 0.615 m behind the table centre, facing +x, at table height.
 DEFAULT_BASE_POSE = (-0.615, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)

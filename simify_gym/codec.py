@@ -12,8 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from simify_gym.geometry import euler_to_quat, quat_to_euler
-from simify_gym.scene_format import DOFS, SceneSpec
+from simify_scene.geometry import euler_to_quat, quat_to_euler
+from simify_scene.plan_format import DEFAULT_DROP_GAP, check_drop_gap
+from simify_scene.scene_format import DOFS, SceneSpec
 
 _ANGLES = ("roll", "pitch", "yaw")
 
@@ -37,24 +38,6 @@ class Arrangement:
 
 
 HEIGHT_MODES = ("absolute", "drop")
-#: ``(low, high)`` range of a drop gap (m) unless an env or search config names its own. Plans
-#: that do not record their range were searched with this one, so it stays as it is.
-DEFAULT_DROP_GAP = (0.002, 0.05)
-
-
-def check_drop_gap(drop_gap) -> tuple[float, float]:
-    """A drop-gap range as ``(low, high)`` floats (m).
-
-    Raises:
-        ValueError: Not two numbers with ``0 <= low < high``.
-    """
-    try:
-        low, high = (float(v) for v in drop_gap)
-    except (TypeError, ValueError):
-        raise ValueError(f"drop_gap must be (low, high), got {drop_gap!r}") from None
-    if not 0 <= low < high:
-        raise ValueError(f"drop_gap must satisfy 0 <= low < high, got {(low, high)}")
-    return low, high
 
 
 class ArrangementCodec:

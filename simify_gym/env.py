@@ -17,7 +17,8 @@ rollouts.
 
 from __future__ import annotations
 
-from dataclasses import asdict
+import dataclasses
+import functools
 from pathlib import Path
 from typing import Any
 
@@ -28,15 +29,17 @@ from gymnasium.utils import seeding
 from mani_skill.envs.sapien_env import BaseEnv
 from scipy.special import ndtri
 
-from simify_gym.codec import DEFAULT_DROP_GAP, Arrangement, ArrangementCodec
-from simify_gym.geometry import perturb_poses
+from simify_gym.codec import Arrangement, ArrangementCodec
+from simify_gym.env_config import EnvConfig
 from simify_gym.heights import DropHeights
 from simify_gym.penetration import PenetrationCheck
-from simify_gym.rollout import EpisodeResult, SettleConfig, run_episodes
-from simify_gym.scene_format import SceneSpec, load_scene
+from simify_gym.rollout import EpisodeResult, EpisodeSetup, run_episodes
 from simify_gym.sim.bodies import CpuBodies, GpuBodies
 from simify_gym.sim.build import CopyLayout, SceneBuilder
 from simify_gym.tasks import make_task
+from simify_gym.worker_pool import WorkerPool, split_sizes
+from simify_scene.geometry import perturb_poses
+from simify_scene.scene_format import SceneSpec, load_scene
 
 BACKENDS = ("auto", "cpu", "gpu")
 DEFAULT_SEED = 2022  # ManiSkill seeds a new env with 2022 too
@@ -87,25 +90,11 @@ class ArrangementEnv(BaseEnv):
     Args:
         scene: A scene directory (``simify-scene/1``) or an already loaded :class:`SceneSpec`.
         num_envs: Number of arrangements evaluated per ``step``; rewards have shape ``(num_envs,)``.
-        sim_backend: ``"auto"``, ``"cpu"`` (copies side by side in one PhysX CPU scene) or
-            ``"gpu"`` (ManiSkill sub-scenes on ``physx_cuda``).
-        placement_noise: Std of the Gaussian position noise (m); default from the scene file.
-        rotation_noise: Std of the Gaussian rotation noise per axis (rad); default from the scene.
-        settle: :class:`SettleConfig` or a dict of its fields.
-        num_workers: CPU only: spread the copies over this many processes (one per core).
-        max_copies: Simulate at most this many copies at once per process (per worker with
-            ``num_workers``); a larger batch refills copies as their episodes finish. Measured
-            here, a CPU scene is fastest per rollout with 64-256 copies.
-        height_mode: ``"absolute"`` (the paper's encoding: z is the object's height) or
-            ``"drop"`` (z is a gap above the surface under the object's footprint).
-        drop_gap: ``(low, high)`` range of that gap in drop mode (m).
-        sim_freq: Physics steps per simulated second (60 Hz: measured here to settle the
-            built-in scenes like 100 Hz, nearly twice as fast).
-        max_penetration: A placement whose noisy pose starts deeper than this (m) inside the
-            table or a body already in the copy fails the episode, as no robot could put it
-            there (the paper's encoding lets objects be placed inside others, which PhysX then
-            pushes apart). ``None`` turns the check off.
-        **kwargs: Passed to ManiSkill's ``BaseEnv`` (e.g. ``sim_config``).
+        config: The env's settings (:class:`~simify_gym.env_config.EnvConfig`); default: its
+            defaults.
+        **kwargs: Fields of :class:`~simify_gym.env_config.EnvConfig` (``sim_backend``,
+            ``placement_noise``, ``settle``, ``height_mode``, ...), overriding ``config``'s;
+            the rest goes to ManiSkill's ``BaseEnv``.
 
     """
 
@@ -118,63 +107,36 @@ class ArrangementEnv(BaseEnv):
         self,
         scene: str | Path | SceneSpec,
         num_envs: int = 1,
-        sim_backend: str = "auto",
-        placement_noise: float | None = None,
-        rotation_noise: float | None = None,
-        settle: SettleConfig | dict | None = None,
-        num_workers: int = 1,
-        max_copies: int = 128,
-        height_mode: str = "absolute",
-        drop_gap: tuple[float, float] = DEFAULT_DROP_GAP,
-        sim_freq: int = 60,
-        max_penetration: float | None = 0.02,
+        config: EnvConfig | None = None,
         **kwargs: Any,
     ):
         if int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
-        if int(num_workers) != num_workers or num_workers < 1:
-            raise ValueError(f"num_workers must be a positive integer, got {num_workers!r}")
+        config, kwargs = EnvConfig.from_kwargs(config, kwargs)
+        self.config = config
         self.scene_spec = scene if isinstance(scene, SceneSpec) else load_scene(scene)
         self.task = make_task(self.scene_spec)
-        self.codec = ArrangementCodec(self.scene_spec, height_mode, tuple(drop_gap))
-        self.height_mode = height_mode
-        self.drop_gap = tuple(float(v) for v in drop_gap)
-        self._heights = DropHeights(self.scene_spec) if height_mode == "drop" else None
-        self.max_penetration = None if max_penetration is None else float(max_penetration)
-        self._penetration = (
-            None
-            if max_penetration is None
-            else PenetrationCheck(self.scene_spec, self.max_penetration)
-        )
+        self.codec = ArrangementCodec(self.scene_spec, config.height_mode, config.drop_gap)
+        self.height_mode = config.height_mode
+        self.drop_gap = config.drop_gap
+        self.max_penetration = config.max_penetration
         self.layout = CopyLayout.for_scene(self.scene_spec)
+        self._episodes = self._episode_setup()
         noise = self.scene_spec.placement_noise
-        self.placement_noise = float(
-            noise.position_std if placement_noise is None else placement_noise
-        )
-        self.rotation_noise = float(
-            noise.rotation_std if rotation_noise is None else rotation_noise
-        )
-        if not (self.placement_noise >= 0 and self.rotation_noise >= 0):
-            raise ValueError("placement_noise and rotation_noise must be >= 0")
-        if isinstance(settle, dict):
-            settle = SettleConfig(**settle)
-        self.settle = settle or SettleConfig()
-        self.backend_name = resolve_backend(sim_backend)
-        if self.backend_name == "gpu" and num_workers > 1:
+        pos, rot = config.placement_noise, config.rotation_noise
+        self.placement_noise = float(noise.position_std if pos is None else pos)
+        self.rotation_noise = float(noise.rotation_std if rot is None else rot)
+        self.settle = config.settle
+        self.backend_name = resolve_backend(config.sim_backend)
+        if self.backend_name == "gpu" and config.num_workers > 1:
             raise ValueError("num_workers > 1 is for the CPU backend only")
-        if int(max_copies) != max_copies or max_copies < 1:
-            raise ValueError(f"max_copies must be a positive integer, got {max_copies!r}")
         self.batch_size = int(num_envs)
-        self.num_workers = int(num_workers)
-        self.max_copies = int(max_copies)
+        self.num_workers = config.num_workers
+        self.max_copies = config.max_copies
         # Simulated copies: more rollouts than copies are run by refilling finished copies.
         self.num_copies = min(self.batch_size, self.max_copies)
         self._num_dynamic = len(self.scene_spec.dynamic)
         self._num_movable = len(self.scene_spec.movable)
-        self._initial = self.layout.parking.copy()
-        for i, obj in enumerate(self.scene_spec.dynamic):
-            if obj.role != "movable":
-                self._initial[i] = obj.initial_pose.as_array()
         self._noise_seed = DEFAULT_SEED
         self._rollout = 0  # index, in the noise stream, of the next step's first rollout
         self._bodies = None
@@ -183,7 +145,50 @@ class ArrangementEnv(BaseEnv):
         gpu = self.backend_name == "gpu"
         # On the CPU ManiSkill has one sub-scene: the copies live inside it (or in workers).
         self._local_copies = self.num_copies if self.num_workers == 1 else 1
-        self.user_sim_config = dict(kwargs.pop("sim_config", {}))
+        super().__init__(
+            num_envs=self.num_copies if gpu else 1,
+            robot_uids="none",
+            sim_backend="physx_cuda" if gpu else "physx_cpu",
+            render_backend="none",
+            obs_mode="state",
+            sim_config=self._sim_config(),
+            **kwargs,
+        )
+        # BaseEnv's frequency is the one simulated (a user's sim_config may name another).
+        self._episodes = dataclasses.replace(self._episodes, sim_freq=self.sim_freq)
+        self.num_envs = self.batch_size
+        self.single_action_space = gym.spaces.Box(-1.0, 1.0, (self.codec.dim,), np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (self.batch_size, self.codec.dim), np.float32)
+        if self.num_workers > 1:
+            factory = functools.partial(
+                ArrangementEnv, str(self.scene_spec.root), config=config.for_worker()
+            )
+            self._pool = WorkerPool(factory, split_sizes(self.batch_size, self.num_workers))
+        self._ready = True
+
+    def _episode_setup(self) -> EpisodeSetup:
+        """The start poses, reward and rules every episode of this env shares."""
+        initial = self.layout.parking.copy()
+        for i, obj in enumerate(self.scene_spec.dynamic):
+            if obj.role != "movable":
+                initial[i] = obj.initial_pose.as_array()
+        config = self.config
+        return EpisodeSetup(
+            layout=self.layout,
+            initial=initial,
+            movable=len(self.scene_spec.movable),
+            task=self.task,
+            settle=config.settle,
+            sim_freq=config.sim_freq,
+            heights=DropHeights(self.scene_spec) if config.height_mode == "drop" else None,
+            penetration=None
+            if config.max_penetration is None
+            else PenetrationCheck(self.scene_spec, config.max_penetration),
+        )
+
+    def _sim_config(self) -> dict:
+        """ManiSkill's sim config: the env's frequency, spacing and contacts, then the user's."""
+        sim_freq = self.config.sim_freq
         sim_config = {
             "sim_freq": sim_freq,
             "control_freq": sim_freq,
@@ -192,28 +197,12 @@ class ArrangementEnv(BaseEnv):
             # and the wider margin made every step generate contacts far from any touch.
             "scene_config": {"gravity": list(self.scene_spec.gravity), "contact_offset": 0.005},
         }
-        for key, value in self.user_sim_config.items():
+        for key, value in self.config.sim_config.items():
             if isinstance(value, dict) and isinstance(sim_config.get(key), dict):
                 sim_config[key] = {**sim_config[key], **value}
             else:
                 sim_config[key] = value
-        super().__init__(
-            num_envs=self.num_copies if gpu else 1,
-            robot_uids="none",
-            sim_backend="physx_cuda" if gpu else "physx_cpu",
-            render_backend="none",
-            obs_mode="state",
-            sim_config=sim_config,
-            **kwargs,
-        )
-        self.num_envs = self.batch_size
-        self.single_action_space = gym.spaces.Box(-1.0, 1.0, (self.codec.dim,), np.float32)
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (self.batch_size, self.codec.dim), np.float32)
-        if self.num_workers > 1:
-            from simify_gym.workers import WorkerPool
-
-            self._pool = WorkerPool(self, self.num_workers)
-        self._ready = True
+        return sim_config
 
     # ------------------------------------------------------------------ spaces
     @property
@@ -260,7 +249,9 @@ class ArrangementEnv(BaseEnv):
 
     def get_obs(self, info: dict | None = None, unflattened: bool = False):
         """Initial poses of the dynamic bodies, ``(num_envs, B * 7)`` float32."""
-        flat = torch.as_tensor(self._initial.reshape(-1), dtype=torch.float32, device=self.device)
+        flat = torch.as_tensor(
+            self._episodes.initial.reshape(-1), dtype=torch.float32, device=self.device
+        )
         return flat.repeat(self.num_envs, 1)
 
     # ------------------------------------------------------------------ episode API
@@ -373,19 +364,7 @@ class ArrangementEnv(BaseEnv):
 
     def run_local(self, order: np.ndarray, goals: np.ndarray) -> EpisodeResult:
         """Run the episodes in this process's own copies."""
-        return run_episodes(
-            self._bodies,
-            self.layout,
-            self._initial,
-            self._num_movable,
-            self.task,
-            order,
-            goals,
-            self.settle,
-            self.sim_freq,
-            self._heights,
-            self._penetration,
-        )
+        return run_episodes(self._bodies, self._episodes, order, goals)
 
     def action_encoding(self) -> dict:
         """What an action means beyond its size: the height mode and drop-gap range (or None).
@@ -394,18 +373,6 @@ class ArrangementEnv(BaseEnv):
         """
         drop = self.height_mode == "drop"
         return {"height_mode": self.height_mode, "drop_gap": list(self.drop_gap) if drop else None}
-
-    def worker_kwargs(self) -> dict:
-        """Keyword arguments that rebuild this env's physics in another process."""
-        return {
-            "settle": asdict(self.settle),
-            "sim_freq": self.sim_freq,
-            "sim_config": self.user_sim_config,
-            "height_mode": self.height_mode,
-            "max_copies": self.max_copies,
-            "drop_gap": self.drop_gap,
-            "max_penetration": self.max_penetration,
-        }
 
     def close(self):
         """Stop worker processes, then close the ManiSkill env."""

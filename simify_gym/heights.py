@@ -14,8 +14,8 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-from simify_gym.geometry import transform_points
-from simify_gym.scene_format import ObjectSpec, SceneSpec
+from simify_scene.geometry import transform_points
+from simify_scene.scene_format import ObjectSpec, SceneSpec
 
 SURFACE_SAMPLES = 400  # points per object: about 1.5 cm apart on a 15 cm box
 MIN_GAP = 0.0005  # never place closer than this to the surface below (m)

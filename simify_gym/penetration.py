@@ -20,8 +20,8 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-from simify_gym.geometry import quat_to_matrix, transform_points
-from simify_gym.scene_format import ObjectSpec, SceneSpec
+from simify_scene.geometry import quat_to_matrix, transform_points
+from simify_scene.scene_format import ObjectSpec, SceneSpec
 
 SAMPLES = 96  # surface points per object: about 3 cm apart on a 28 cm bottle
 _CHUNK = 128  # object pairs per array operation (bounds the memory of one call)

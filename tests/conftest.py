@@ -1,7 +1,14 @@
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from simify_gym import Arrangement
+from simify_gym.builtin import builtin_scene_dir
 
 UP = [1.0, 0.0, 0.0, 0.0]
 SIDE_X = [0.7071068, 0.7071068, 0.0, 0.0]  # 90 degrees about x
@@ -27,3 +34,35 @@ def tile(order, poses, n) -> Arrangement:
 @pytest.fixture
 def tower():
     return lambda n: tile(TOWER_ORDER, TOWER_POSES, n)
+
+
+# --- writable copies of the shipped scenes --------------------------------------------------
+class SceneCopy:
+    """A writable copy of a shipped scene: edit ``data`` and call ``save``."""
+
+    def __init__(self, root: Path):
+        self.root = root
+        self.file = root / "scene.json"
+        self.data = json.loads(self.file.read_text())
+
+    def save(self) -> SceneCopy:
+        self.file.write_text(json.dumps(self.data, indent=2))
+        return self
+
+    def obj(self, index: int) -> dict:
+        return self.data["objects"][index]
+
+
+@pytest.fixture
+def copy_scene(tmp_path):
+    def make(name: str = "dominoes") -> SceneCopy:
+        root = tmp_path / name
+        shutil.copytree(builtin_scene_dir(name), root)
+        return SceneCopy(root)
+
+    return make
+
+
+@pytest.fixture
+def dominoes(copy_scene) -> SceneCopy:
+    return copy_scene("dominoes")

@@ -129,7 +129,7 @@ class Driver(abc.ABC):
         """Get ready to execute a plan.
 
         Args:
-            scene: The scene (a :class:`~simify_gym.scene_format.SceneSpec` or a scene
+            scene: The scene (a :class:`~simify_scene.scene_format.SceneSpec` or a scene
                 directory; the dry run also accepts None).
             q_start: ``(7,)`` joint positions the arm starts from (rad).
         """

@@ -26,8 +26,8 @@ from robot.drivers.base import (
     stage_of,
 )
 from robot.trajectory import PANDA_DOF, Segment, TimedTrajectory
-from simify_gym.files import atomic_write_text
-from simify_gym.scene_format import SceneSpec, load_scene
+from simify_scene.files import atomic_write_text
+from simify_scene.scene_format import SceneSpec, load_scene
 
 FORMAT = "simify-trajectories/1"
 

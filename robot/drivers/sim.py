@@ -45,8 +45,8 @@ from robot.drivers.base import (
     resample,
 )
 from robot.trajectory import GRIPPER_OPEN, PANDA_DOF, Segment
-from simify_gym.scene_format import SceneSpec, load_scene
 from simify_gym.sim.build import CopyLayout, SceneBuilder
+from simify_scene.scene_format import SceneSpec, load_scene
 
 log = logging.getLogger(__name__)
 
@@ -140,8 +140,8 @@ class SimDriver(Driver):
         render_backend: ManiSkill's render backend; ``"none"`` runs without Vulkan.
         sim_config: More ManiSkill ``sim_config`` entries.
         snapshot_every: Record a :class:`~robot.drivers.base.Snapshot` (every link's and
-            object's pose, for :mod:`robot.pictures`) this often (s of simulated time), besides
-            one at the start and at the end of every segment; None: only those.
+            object's pose, for :mod:`robot.execution_pictures`) this often (s of simulated
+            time), besides one at the start and at the end of every segment; None: only those.
         robot_contact_offset: PhysX contact offset of the robot's collision shapes (m); None
             keeps ManiSkill's (``sim_config``'s ``contact_offset``, 2 cm).
     """

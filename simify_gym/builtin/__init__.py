@@ -6,8 +6,8 @@ from importlib import resources
 from pathlib import Path
 
 from simify_gym.builtin.layouts import BUILTIN_SCENES, TABLE, BuiltinScene
-from simify_gym.scene_format import FORMAT
-from simify_gym.scene_writer import write_scene_dir
+from simify_scene.scene_format import FORMAT
+from simify_scene.scene_writer import write_scene_dir
 
 
 def builtin_scene_dir(name: str) -> Path:
@@ -19,7 +19,7 @@ def builtin_scene_dir(name: str) -> Path:
 
 def write_scene(scene: BuiltinScene, out_dir: Path) -> Path:
     """Write a built-in scene as a ``simify-scene/1`` directory, atomically (see
-    :func:`simify_gym.scene_writer.write_scene_dir`).
+    :func:`simify_scene.scene_writer.write_scene_dir`).
     """
     import coacd
 

@@ -15,7 +15,7 @@ import numpy as np
 import trimesh
 
 from simify_gym.builtin import shapes
-from simify_gym.geometry import quat_multiply
+from simify_scene.geometry import quat_multiply
 
 UPRIGHT = [1.0, 0.0, 0.0, 0.0]
 TABLE = {"type": "box", "size": [1.4, 1.4, 0.05], "top_z": 0.0, "friction": 0.6, "restitution": 0.0}

@@ -14,8 +14,8 @@ import numpy as np
 import sapien
 import sapien.physx as physx
 
-from simify_gym.errors import SimulationBuildError
-from simify_gym.scene_format import ObjectSpec, SceneSpec
+from simify_scene.errors import SimulationBuildError
+from simify_scene.scene_format import ObjectSpec, SceneSpec
 
 PARK_DROP = 2.0  # the parking shelf lies this far below the table top (m)
 PARK_GAP = 0.15  # free space between parked objects (m)

@@ -7,9 +7,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from simify_gym.errors import SceneError
-from simify_gym.geometry import transform_points
-from simify_gym.scene_format import SceneSpec
+from simify_scene.errors import SceneError
+from simify_scene.geometry import transform_points
+from simify_scene.registry import Registry
+from simify_scene.scene_format import SceneSpec
+
+#: Task name -> :class:`Task` subclass; each task module registers its class.
+TASKS: Registry[type[Task]] = Registry("task")
 
 
 @dataclass(frozen=True)
@@ -35,6 +39,7 @@ class Task(ABC):
 
     """
 
+    #: The registry name, set by ``TASKS.register``.
     name: str = ""
 
     def __init__(self, scene: SceneSpec):

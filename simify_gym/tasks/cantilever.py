@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from simify_gym.geometry import transform_points
-from simify_gym.tasks.base import SettledScene, Task
+from simify_gym.tasks.base import TASKS, SettledScene, Task
+from simify_scene.geometry import transform_points
 
 _AXES = {"+x": (0, 1.0), "-x": (0, -1.0), "+y": (1, 1.0), "-y": (1, -1.0)}
 
 
+@TASKS.register("cantilever")
 class Cantilever(Task):
     """Reward = reach (m) of the movable objects past the support edge; 0 if one touches the table.
 
@@ -17,8 +18,6 @@ class Cantilever(Task):
     the direction the structure grows, one of ``+x, -x, +y, -y``; ``touch_tolerance`` — a movable
     point closer than this (m) to the table top counts as touching (default 0.005).
     """
-
-    name = "cantilever"
 
     def __init__(self, scene):
         super().__init__(scene)

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from simify_gym.geometry import transform_points
-from simify_gym.tasks.base import SettledScene, Task
+from simify_gym.tasks.base import TASKS, SettledScene, Task
+from simify_scene.geometry import transform_points
 
 
+@TASKS.register("dominoes")
 class Dominoes(Task):
     """Reward = distance (m) the target's centre of mass moved, up to a saturation distance.
 
@@ -16,8 +17,6 @@ class Dominoes(Task):
     job, and an uncapped distance would make a search prefer targets launched across the
     room (by objects placed inside each other) over ones reliably toppled.
     """
-
-    name = "dominoes"
 
     def __init__(self, scene):
         super().__init__(scene)

@@ -4,16 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from simify_gym.tasks.base import SettledScene, Task
+from simify_gym.tasks.base import TASKS, SettledScene, Task
 
 
+@TASKS.register("stacking")
 class Stacking(Task):
     """Reward = height (m) of the highest point of any dynamic body above the table top.
 
     Bodies that fell off the table do not count.
     """
-
-    name = "stacking"
 
     def reward(self, settled: SettledScene) -> np.ndarray:
         """Highest point above the table per copy."""

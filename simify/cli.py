@@ -1,0 +1,37 @@
+"""simify: one RGB-D view to a physics scene, the best arrangement found by search, executed.
+
+Sub-commands: ``optimize ENV_ID`` (search an arrangement, write a plan and pictures),
+``evaluate PLAN`` (score a plan over noisy rollouts), ``envs`` (list the env ids),
+``check-scene DIR`` (validate a scene directory and build it once), ``random ENV_ID``
+(score random arrangements: the paper's MeshGen-Rand baseline), ``real2sim INPUT --out DIR``
+(an RGB-D capture to a scene directory) and ``execute PLAN`` (carry a plan out with the Panda).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from simify.commands import evaluate, execute, optimize, real2sim, scenes
+
+#: The modules that add sub-commands, in the order ``simify --help`` lists them.
+COMMAND_MODULES = (scenes, optimize, evaluate, real2sim, execute)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``simify``."""
+    parser = argparse.ArgumentParser(prog="simify", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    for module in COMMAND_MODULES:
+        module.add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``simify`` console script."""
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

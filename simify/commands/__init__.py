@@ -1,0 +1,1 @@
+"""One module per ``simify`` sub-command (or small family of them), each with ``add_parser``."""

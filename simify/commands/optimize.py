@@ -1,0 +1,361 @@
+"""``simify optimize ENV_ID``: search an arrangement, write a plan and its pictures.
+
+``optimize --workers W`` evaluates the populations on W Ray actors (``optim.RayEvaluator``),
+each owning a single-process env with ``ceil(num_envs / W)`` copies: on a local Ray instance
+started for the run, or with ``--ray-address`` on a running cluster. Without it the env runs in
+this process, its copies spread over ``--processes`` processes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from simify.envs import make_env, processes
+
+
+def _defaults(key: str) -> str:
+    """A flag's default per env id, from the search configs, for its help text."""
+    from simify.search_configs import SEARCH_CONFIGS, SearchConfig
+
+    def text(value) -> str:  # a range as the flag takes it, LOW,HIGH
+        return ",".join(map(str, value)) if isinstance(value, tuple) else str(value)
+
+    base = getattr(SearchConfig(), key)
+    own = [
+        f"{env_id}: {text(getattr(config, key))}"
+        for env_id, config in SEARCH_CONFIGS.items()
+        if getattr(config, key) != base
+    ]
+    return f"default {text(base)}" + (f" ({', '.join(own)})" if own else "")
+
+
+def add_parser(sub) -> None:
+    """Register ``optimize`` on the ``simify`` sub-parsers."""
+    opt = sub.add_parser("optimize", help="search the best arrangement and write a plan")
+    opt.add_argument("env_id")
+    opt.add_argument("--scene", default=None, help="scene directory (Simify-Scene only)")
+    # Left out, these come from the env id's search config (simify.search_configs).
+    opt.add_argument(
+        "--num-envs", type=int, default=None, help=f"population size ({_defaults('num_envs')})"
+    )
+    opt.add_argument("--generations", type=int, default=None, help=_defaults("generations"))
+    opt.add_argument("--optimizer", default="evo", help="evo, random or cma")
+    opt.add_argument("--no-validation", action="store_true", help="skip the validation stage")
+    opt.add_argument(
+        "--validation-candidates",
+        type=int,
+        default=None,
+        help=f"final candidates validated ({_defaults('validation_candidates')})",
+    )
+    opt.add_argument(
+        "--validation-repeats",
+        type=int,
+        default=None,
+        help="rollouts per candidate of a one-round validation; the rounds share"
+        f" candidates x repeats rollouts ({_defaults('validation_repeats')})",
+    )
+    opt.add_argument(
+        "--validation-rounds",
+        type=int,
+        default=None,
+        help="rounds of successive halving, each keeping the best quarter; 1 is the"
+        f" paper's validation ({_defaults('validation_rounds')})",
+    )
+    opt.add_argument("--seed", type=int, default=0)
+    opt.add_argument("--out", default=None, help="results folder (default results/ENV_ID)")
+    opt.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
+    opt.add_argument(
+        "--processes",
+        type=int,
+        default=None,
+        help="CPU processes of the env's copies (default: cores; 1 per Ray worker with --workers)",
+    )
+    opt.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="evaluate on W Ray workers, each an env with its share of --num-envs copies",
+    )
+    opt.add_argument(
+        "--ray-address",
+        default=None,
+        metavar="ADDR",
+        help="join the Ray cluster at ADDR (HOST:PORT, ray://HOST:PORT or auto) instead of"
+        " starting a local one; --workers defaults to its CPUs",
+    )
+    opt.add_argument(
+        "--height-mode",
+        default=None,
+        choices=["absolute", "drop"],
+        help=f"z as a height or as a drop gap ({_defaults('height_mode')})",
+    )
+    opt.add_argument(
+        "--drop-gap",
+        default=None,
+        metavar="LOW,HIGH",
+        help="range of the drop gap above the surface below (m), with --height-mode drop"
+        f" ({_defaults('drop_gap')})",
+    )
+    opt.add_argument("--sim-backend", default="auto", choices=["auto", "cpu", "gpu"])
+    opt.add_argument("--quiet", action="store_true", help="no progress bar")
+    opt.set_defaults(func=cmd_optimize)
+
+
+def _drop_gap(text: str | None, default: tuple[float, float]) -> tuple[float, float]:
+    """``--drop-gap LOW,HIGH`` (m), or the task config's range where the flag is left out."""
+    from simify_scene.plan_format import check_drop_gap
+
+    if text is None:
+        return tuple(default)
+    try:
+        low, high = (float(v) for v in text.split(","))
+    except ValueError:
+        raise SystemExit(f"simify: --drop-gap must be LOW,HIGH (m), got {text!r}") from None
+    try:
+        return check_drop_gap((low, high))
+    except ValueError:
+        raise SystemExit(f"simify: --drop-gap must satisfy 0 <= LOW < HIGH, got {text!r}") from None
+
+
+@contextlib.contextmanager
+def _evaluator(args, env):
+    """The env itself, or (``--workers`` / ``--ray-address``) a Ray evaluator for the run."""
+    if args.workers is None and args.ray_address is None:
+        yield env
+        return
+    from optim.ray_evaluator import RayEvaluator
+    from optim.ray_session import cluster_cpus
+
+    workers = args.workers if args.workers is not None else cluster_cpus()
+    if workers < 1:
+        raise SystemExit(
+            f"simify: the Ray cluster at {args.ray_address} offers no CPUs; pass --workers W"
+        )
+    factory = functools.partial(
+        make_env,
+        args.env_id,
+        args.scene,
+        num_envs=-(-args.num_envs // workers),
+        sim_backend=args.sim_backend,
+        num_workers=processes(args.processes, args.sim_backend, default=1),
+        height_mode=args.height_mode,
+        drop_gap=args.drop_gap,
+    )
+    evaluator = RayEvaluator(factory, workers, num_cpus_per_worker=1)
+    try:
+        yield evaluator
+    finally:
+        evaluator.close()
+
+
+@contextlib.contextmanager
+def _ray_session(args):
+    """A Ray session for the run where it asks for Ray (none otherwise)."""
+    if args.workers is None and args.ray_address is None:
+        yield
+        return
+    from optim.ray_session import ray_session
+
+    cpus = max(args.workers or 1, os.cpu_count() or 1)
+    with ray_session(args.ray_address, num_cpus=cpus):
+        yield
+
+
+def cmd_optimize(args) -> int:
+    """Run the search, validate, and write plan.json, history, plots and a picture."""
+    import optim
+    from optim.ray_evaluator import WorkerStartError
+    from optim.ray_session import RayConnectionError, RayUnavailableError
+    from simify.search_configs import search_config
+
+    config = search_config(args.env_id)
+    for key in (
+        "num_envs",
+        "generations",
+        "height_mode",
+        "validation_candidates",
+        "validation_repeats",
+        "validation_rounds",
+    ):
+        if getattr(args, key) is None:
+            setattr(args, key, getattr(config, key))
+    args.drop_gap = _drop_gap(args.drop_gap, config.drop_gap)
+    if min(args.validation_candidates, args.validation_repeats, args.validation_rounds) < 1:
+        raise SystemExit(
+            "simify: --validation-candidates, --validation-repeats and --validation-rounds"
+            " must be >= 1"
+        )
+    if args.num_envs < 2 or args.generations < 1:
+        raise SystemExit("simify: --num-envs must be >= 2 and --generations >= 1")
+    if args.optimizer not in optim.OPTIMIZERS:
+        raise SystemExit(
+            f"simify: unknown optimizer {args.optimizer!r}; valid: {', '.join(optim.OPTIMIZERS)}"
+        )
+    if args.workers is not None and args.workers < 1:
+        raise SystemExit("simify: --workers must be >= 1")
+    on_ray = args.workers is not None or args.ray_address is not None
+    out = Path(args.out or Path("results") / args.env_id)
+    if args.resume:
+        try:  # fail before building anything when there is nothing to resume
+            optim.load_checkpoint(out / "checkpoint.pkl")
+        except optim.CheckpointError as exc:
+            print(f"simify: cannot resume: {exc}", file=sys.stderr)
+            return 2
+    start = time.perf_counter()
+    try:
+        with contextlib.ExitStack() as stack:
+            stack.enter_context(_ray_session(args))  # first: a bad address fails in seconds
+            # With Ray the workers own the big envs; this one decodes and renders the result.
+            env = make_env(
+                args.env_id,
+                args.scene,
+                num_envs=1 if on_ray else args.num_envs,
+                sim_backend=args.sim_backend,
+                num_workers=1 if on_ray else processes(args.processes, args.sim_backend),
+                height_mode=args.height_mode,
+                drop_gap=args.drop_gap,
+            )
+            stack.callback(env.close)
+            evaluator = stack.enter_context(_evaluator(args, env))
+            return _optimize(args, env, evaluator, out, start)
+    except (RayUnavailableError, RayConnectionError, WorkerStartError) as exc:
+        print(f"simify: {exc}", file=sys.stderr)
+        return 2
+
+
+def _optimize(args, env, evaluator, out: Path, start: float) -> int:
+    """The search on ``evaluator``, then the plan and pictures from ``env``."""
+    import optim
+    from simify_scene.plan_format import write_plan
+
+    optimizer = _make_optimizer(args, env)
+    try:
+        result = optim.run(
+            evaluator,
+            optimizer,
+            args.generations,
+            out,
+            seed=args.seed,
+            validation_candidates=args.validation_candidates,
+            validation_repeats=args.validation_repeats,
+            validation_rounds=args.validation_rounds,
+            validate_results=not args.no_validation,
+            resume=args.resume,
+            progress=not args.quiet,
+            action_encoding=env.action_encoding(),
+        )
+    except (optim.CheckpointError, ValueError) as exc:
+        if not args.resume:
+            raise
+        # A checkpoint of another run (seed, optimizer, population) is refused, not mixed in.
+        print(f"simify: cannot resume: {exc}", file=sys.stderr)
+        return 2
+    info = _noise_free_rollout(env, result.best_action, args.seed)
+    plan = _make_plan(args, env, optimizer, result, info, _timings(out, start))
+    write_plan(out / "plan.json", plan)
+    _draw_arrangement(args.env_id, env, info, out / "arrangement.png")
+    print(
+        f"{args.env_id}: expected task score {plan['expected']['task_score_mean']:.1f} %"
+        f" (reward {result.best_reward:.4f} ± {plan['expected']['reward_std']:.4f}) after"
+        f" {int(result.rollouts)} rollouts in {time.perf_counter() - start:.0f} s"
+    )
+    print(f"wrote {out / 'plan.json'}, {out / 'arrangement.png'}, {out / 'rewards.png'}")
+    return 0
+
+
+def _make_optimizer(args, env):
+    """The optimizer the flags name, over the env's action box."""
+    import optim
+
+    params = {"generations": args.generations} if args.optimizer == "evo" else {}
+    return optim.make_optimizer(
+        args.optimizer,
+        dim=env.codec.dim,
+        popsize=args.num_envs,
+        seed=args.seed,
+        key_indices=env.order_key_indices,
+        **params,
+    )
+
+
+def _noise_free_rollout(env, action: np.ndarray, seed: int) -> dict:
+    """One noise-free rollout of the winner: the settled picture and the resolved goals."""
+    noise = env.placement_noise, env.rotation_noise
+    env.placement_noise = env.rotation_noise = 0.0
+    env.reset(seed=seed)
+    _, _, _, _, info = env.step(np.repeat(action[None], env.num_envs, axis=0))
+    env.placement_noise, env.rotation_noise = noise
+    return info
+
+
+def _make_plan(args, env, optimizer, result, info: dict, timings: dict) -> dict:
+    """The plan of a finished run: its winner, expectation, optimizer and validation."""
+    from simify_gym.plans import make_plan
+
+    if result.validation is not None:
+        per_rollout = env.task.rollout_scores(result.validation.best_rewards)
+    else:
+        per_rollout = env.task.score(np.array([result.best_reward]))
+    return make_plan(
+        env,
+        result.best_action,
+        env_id=args.env_id,
+        scene_path=args.scene,
+        reward_mean=result.best_reward,
+        # Without validation the expectation rests on the one rollout that scored best.
+        reward_std=0.0 if result.validation is None else result.reward_std,
+        task_score_mean=float(per_rollout.mean()),
+        task_score_std=float(per_rollout.std()),
+        rollouts=len(per_rollout),
+        optimizer={
+            "name": args.optimizer,
+            "settings": optimizer.settings(),
+            "generations": args.generations,
+            "popsize": args.num_envs,
+            "rollouts": int(result.rollouts),
+        },
+        validation=None
+        if args.no_validation
+        else {
+            "candidates": args.validation_candidates,
+            "repeats": result.validation.repeats,
+            "rounds": [list(r) for r in result.validation.rounds],
+        },
+        seed=args.seed,
+        timings=timings,
+        goal_poses=info["goal_poses"].numpy()[0],
+    )
+
+
+def _draw_arrangement(env_id: str, env, info: dict, path: Path) -> None:
+    """The settled winner as a picture, naming what fell off the table."""
+    from simify.arrangement_plot import render_arrangement
+
+    fell = info["fell"].numpy()[0]
+    gone = [o.name for o, f in zip(env.scene_spec.dynamic, fell) if f]
+    render_arrangement(
+        env.scene_spec,
+        info["final_poses"].numpy()[0],
+        path,
+        title=f"{env_id}: best arrangement after settling"
+        + (f"\n(fell off the table: {', '.join(gone)})" if gone else ""),
+        hidden=fell,
+    )
+
+
+def _timings(out: Path, start: float) -> dict:
+    """Optimization and validation seconds from the run summary, plus the wall time so far."""
+    run_timings = json.loads((out / "run.json").read_text()).get("timings", {})
+    return {
+        "optimize_s": round(float(run_timings.get("optimization_seconds", 0.0)), 2),
+        "validate_s": round(float(run_timings.get("validation_seconds", 0.0)), 2),
+        "total_s": round(time.perf_counter() - start, 2),
+    }

@@ -1,0 +1,160 @@
+"""Completion backends on small rendered views with known answers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from real2sim.completion import (
+    COMPLETERS,
+    BackendUnavailableError,
+    Completion,
+    CompletionError,
+    make_completer,
+)
+from real2sim.completion.evidence import point_distances
+from real2sim.completion.image_to_3d import ImageTo3DCompleter, _local_path, scale_to_observation
+from real2sim.completion.revolution import lathe
+from real2sim.depth_noise import DepthNoise
+from real2sim.frames import Intrinsics, look_at
+from real2sim.observations import ObjectObservation
+from real2sim.rgbd_renderer import render
+
+SMALL = Intrinsics(fx=300.0, fy=300.0, cx=159.5, cy=119.5, width=320, height=240)
+
+
+def _table() -> trimesh.Trimesh:
+    table = trimesh.creation.box([0.8, 0.8, 0.02])
+    table.apply_translation([0, 0, -0.01])
+    return table
+
+
+def _view(mesh: trimesh.Trimesh, seed: int = 0, elevation: float = 40.0, distance: float = 0.6):
+    """Noisy single view of ``mesh`` on a table: the observation and its frame."""
+    target = np.array([0.0, 0.0, mesh.bounds[1, 2] / 2])
+    e, a = np.radians(elevation), np.radians(-100.0)
+    eye = target + distance * np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
+    rendered = render([_table(), mesh], SMALL, look_at(eye, target))
+    frame = DepthNoise().apply(rendered.frame, rng=seed, normals=rendered.normals)
+    mask = rendered.instance == 1
+    obs = ObjectObservation(
+        number=1, points=frame.points_world(mask), colors=frame.colors(mask), masks=[mask]
+    )
+    return obs, [frame]
+
+
+def _on_table(mesh: trimesh.Trimesh, yaw: float = 0.0) -> trimesh.Trimesh:
+    mesh = mesh.copy()
+    mesh.apply_transform(trimesh.transformations.rotation_matrix(yaw, [0, 0, 1]))
+    mesh.apply_translation([0, 0, -mesh.bounds[0, 2]])
+    return mesh
+
+
+@pytest.fixture(scope="module")
+def can():
+    return _on_table(trimesh.creation.cylinder(radius=0.035, height=0.12, sections=64))
+
+
+@pytest.fixture(scope="module")
+def can_view(can):
+    return _view(can)
+
+
+def test_registry_lists_backends_on_error():
+    assert {"geometric", "tsdf", "image_to_3d"} <= set(COMPLETERS)
+    with pytest.raises(ValueError, match="valid backends: geometric, image_to_3d, tsdf"):
+        make_completer("poisson")
+    with pytest.raises(ValueError, match="bad config"):
+        make_completer("geometric", wings=2)
+    with pytest.raises(ValueError, match="unknown candidates"):
+        make_completer("geometric", candidates=["sphere"])
+
+
+def test_box_completed_to_its_size():
+    truth = _on_table(trimesh.creation.box([0.08, 0.12, 0.06]), yaw=0.4)
+    obs, frames = _view(truth)
+    result = make_completer("geometric").complete(obs, frames)
+    assert isinstance(result, Completion)
+    assert result.fit in ("box", "extrusion")
+    assert result.watertight
+    assert result.residual < 0.003
+    assert abs(result.mesh.bounds[1, 2] - 0.06) < 0.004
+    assert abs(result.mesh.bounds[0, 2]) < 1e-6
+    extents = np.sort(trimesh.bounds.oriented_bounds_2D(result.mesh.vertices[:, :2])[1])
+    np.testing.assert_allclose(extents, [0.08, 0.12], atol=0.005)
+    assert abs(result.mesh.volume - truth.volume) < 0.12 * truth.volume
+
+
+def test_can_closed_at_the_bottom_tsdf_open(can_view):
+    obs, frames = can_view
+    angles = np.linspace(0, 2 * np.pi, 12, endpoint=False)
+    disc = np.vstack([np.zeros(2), 0.018 * np.column_stack([np.cos(angles), np.sin(angles)])])
+    bottom = np.column_stack([disc, np.zeros(len(disc))])  # on the table, under the can
+    geometric = make_completer("geometric").complete(obs, frames)
+    assert geometric.watertight
+    assert geometric.fit in ("revolution", "hull", "mirror")
+    assert point_distances(geometric.mesh, bottom).max() < 0.004
+    assert abs(geometric.mesh.volume - np.pi * 0.035**2 * 0.12) < 0.15 * np.pi * 0.035**2 * 0.12
+
+    tsdf = make_completer("tsdf").complete(obs, frames)
+    assert tsdf.fit == "tsdf"
+    assert not tsdf.watertight
+    assert point_distances(tsdf.mesh, bottom).min() > 0.01  # nothing under the can
+    assert tsdf.residual < 0.003  # but the visible surface is right
+
+
+def test_bowl_completion_is_concave():
+    profile = np.array(
+        [[0.0, 0.0], [0.04, 0.0], [0.07, 0.045], [0.066, 0.045], [0.037, 0.006], [0.0, 0.006]]
+    )
+    bowl = lathe(profile, np.zeros(2))
+    assert bowl.is_watertight
+    obs, frames = _view(bowl, elevation=50.0, distance=0.5)
+    result = make_completer("geometric").complete(obs, frames)
+    assert result.fit == "revolution"
+    assert result.watertight
+    assert result.mesh.volume < 0.4 * result.mesh.convex_hull.volume
+    rim = np.array([[0.068, 0.0, 0.044], [0.0, -0.068, 0.044]])
+    assert point_distances(result.mesh, rim).max() < 0.006
+
+
+def test_degenerate_observations():
+    completer = make_completer("geometric")
+    few = ObjectObservation(
+        number=3,
+        points=np.random.default_rng(0).random((8, 3)) * 0.05,
+        colors=np.zeros((8, 3)),
+        masks=[],
+    )
+    with pytest.raises(CompletionError, match="object_3.*only 8 valid points"):
+        completer.complete(few, [])
+    rng = np.random.default_rng(1)
+    flat = np.column_stack([rng.random((400, 2)) * 0.05, 0.001 + 0.001 * rng.random(400)])
+    sheet = ObjectObservation(number=1, points=flat, colors=np.zeros_like(flat), masks=[])
+    result = completer.complete(sheet, [])
+    assert result.fit == "hull"
+    assert result.watertight
+    assert any("fallback" in note and "flat" in note for note in result.notes)
+
+
+def test_image_to_3d_missing_package_and_path():
+    completer = make_completer("image_to_3d", model_path="weights/hunyuan3d-2")
+    assert isinstance(completer, ImageTo3DCompleter)
+    with pytest.raises(BackendUnavailableError, match="hy3dgen"):
+        completer.shape_pipeline()
+    with pytest.raises(BackendUnavailableError, match="no Hunyuan3D-2 model_path given"):
+        _local_path(None, "Hunyuan3D-2 model_path")
+    with pytest.raises(BackendUnavailableError, match="does not exist"):
+        _local_path("no/such/folder", "inpaint_model_path")
+
+
+def test_image_to_3d_scale_step_on_a_partial_view():
+    truth = _on_table(trimesh.creation.box([0.06, 0.10, 0.14]), yaw=0.3)
+    obs, _ = _view(truth, seed=2)
+    generated = trimesh.creation.box([0.6, 1.4, 1.0])  # y up, ten times too large
+    placed, scale = scale_to_observation(generated, obs.points)
+    assert scale == pytest.approx(0.1, rel=0.06)
+    assert abs(placed.bounds[0, 2]) < 1e-6
+    assert abs(placed.bounds[1, 2] - 0.14) < 0.008
+    assert np.median(point_distances(placed, obs.points)) < 0.003

@@ -1,0 +1,40 @@
+"""Every env id's search config is complete and usable, as ``simify optimize`` reads it."""
+
+import dataclasses
+
+import pytest
+
+from optim.validation import round_sizes
+from simify.search_configs import SEARCH_CONFIGS, SearchConfig, search_config
+from simify_gym.codec import HEIGHT_MODES
+from simify_gym.env_ids import ENV_IDS
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_every_env_id_has_a_usable_config(env_id):
+    config = search_config(env_id)
+    assert isinstance(config, SearchConfig)
+    assert config.num_envs >= 2 and config.generations >= 1
+    assert config.height_mode in HEIGHT_MODES
+    low, high = config.drop_gap
+    assert 0 <= low < high <= 0.1  # the codec's condition; a gap over 10 cm is a throw
+    sizes = round_sizes(
+        config.validation_candidates, config.validation_repeats, config.validation_rounds
+    )
+    assert sizes[0][0] == config.validation_candidates
+    # The rounds spend the one-round budget, never more.
+    assert sum(n * r for n, r in sizes) <= config.validation_candidates * config.validation_repeats
+    assert set(config.to_dict()) == {f.name for f in dataclasses.fields(SearchConfig)}
+
+
+def test_only_registered_ids_have_configs_and_each_says_why():
+    assert set(SEARCH_CONFIGS) <= set(ENV_IDS)
+    defaults = SearchConfig()
+    for env_id, config in SEARCH_CONFIGS.items():
+        changed = [
+            f.name
+            for f in dataclasses.fields(SearchConfig)
+            if f.name != "why" and getattr(config, f.name) != getattr(defaults, f.name)
+        ]
+        assert not changed or config.why, f"{env_id} changes {changed} without saying why"
+    assert search_config("Simify-Scene") == defaults  # a user's scene gets the defaults
