@@ -74,43 +74,15 @@ def render_arrangement(
         ValueError: ``dynamic_poses`` has the wrong shape or non-finite entries.
 
     """
-    poses = _as_numpy(dynamic_poses).astype(np.float64)
-    dynamic = scene_spec.dynamic
-    if poses.shape != (len(dynamic), 7):
-        raise ValueError(
-            f"dynamic_poses has shape {poses.shape}, expected ({len(dynamic)}, 7) "
-            f"for {[o.name for o in dynamic]}"
-        )
-    if not np.all(np.isfinite(poses)):
-        raise ValueError("dynamic_poses contains NaN or inf")
-
-    placed: list[tuple[ObjectSpec, np.ndarray]] = [
-        (o, o.initial_pose.as_array()) for o in scene_spec.by_role("static")
-    ]
-    keep = np.ones(len(dynamic), dtype=bool) if hidden is None else ~_as_numpy(hidden).astype(bool)
-    placed += [(o, p) for o, p, k in zip(dynamic, poses, keep) if k]
+    placed = _placed_objects(scene_spec, dynamic_poses, hidden)
     colours = {
         o.name: to_rgb(_PALETTE[i % len(_PALETTE)]) for i, o in enumerate(scene_spec.objects)
     }
-
     elev, azim = view
     towards_viewer = _towards_viewer(elev, azim)
     light = _light_direction(elev, azim)
     world = [(obj, transform_points(pose, _draw_mesh(obj).vertices)) for obj, pose in placed]
-
-    # Bounds of what is drawn: the objects plus a margin, resting on the table top.
-    points = np.concatenate([v for _, v in world])
-    lo, hi = points.min(axis=0), points.max(axis=0)
-    top = scene_spec.table.top_z
-    margin = 0.15 * float(np.max(hi[:2] - lo[:2])) + 0.05
-    lo[:2] -= margin
-    hi[:2] += margin
-    lo[2] = min(lo[2], top)
-    hi[2] = max(hi[2], top + 0.05)
-    table = _table_polygons(scene_spec, lo, hi)
-    if table is not None:
-        thickness = min(0.05, (scene_spec.table.size or (0, 0, 0.05))[2])
-        lo[2] = min(lo[2], top - thickness)
+    lo, hi, table = _bounds_and_table(scene_spec, world)
 
     fig = Figure(figsize=size, dpi=dpi)
     FigureCanvasAgg(fig)
@@ -121,33 +93,8 @@ def render_arrangement(
         normals = np.cross(table[:, 1] - table[:, 0], table[:, 2] - table[:, 0])
         table = table[normals @ towards_viewer > 0.0]  # the slab's far sides are hidden
         ax.add_collection3d(_shaded(table, to_rgb(_TABLE_COLOUR), light, zorder=0))
-
-    faces, colours_per_face = [], []
-    for obj, vertices in world:
-        mesh = _draw_mesh(obj)
-        tris = vertices[mesh.faces]
-        if mesh.is_volume:  # closed and consistently wound: drop the faces turned away
-            normals = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
-            tris = tris[normals @ towards_viewer > 0.0]
-        faces.append(tris)
-        colours_per_face.append(np.broadcast_to(colours[obj.name], (len(tris), 3)))
-    ax.add_collection3d(
-        _shaded(np.concatenate(faces), np.concatenate(colours_per_face), light, zorder=1)
-    )
-
-    span = np.maximum(hi - lo, 1e-3)
-    ax.set_xlim(lo[0], hi[0])
-    ax.set_ylim(lo[1], hi[1])
-    ax.set_zlim(lo[2], hi[2])
-    ax.set_box_aspect(tuple(span), zoom=0.9)  # equal scale on all three axes
-    ax.view_init(elev=elev, azim=azim)
-    ax.set_proj_type("ortho")  # so that the faces culled above are exactly the hidden ones
-    ax.set_xlabel("x (m)", fontsize=8)
-    ax.set_ylabel("y (m)", fontsize=8)
-    ax.set_zlabel("z (m)", fontsize=8)
-    ax.tick_params(labelsize=7)
-    for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
-        axis.pane.set_alpha(0.15)
+    ax.add_collection3d(_object_faces(world, colours, towards_viewer, light))
+    _set_axes(ax, lo, hi, view)
     if title:
         fig.suptitle(title, fontsize=10, y=0.99)
     if legend:
@@ -162,8 +109,86 @@ def render_arrangement(
             frameon=False,
         )
     fig.subplots_adjust(left=0.0, right=0.94, bottom=0.02, top=0.93)
-
     return _save_png(fig, Path(path))
+
+
+def _placed_objects(
+    scene_spec: SceneSpec, dynamic_poses: Any, hidden: Any
+) -> list[tuple[ObjectSpec, np.ndarray]]:
+    """The static objects at their initial poses, then the dynamic ones drawn at theirs."""
+    poses = _as_numpy(dynamic_poses).astype(np.float64)
+    dynamic = scene_spec.dynamic
+    if poses.shape != (len(dynamic), 7):
+        raise ValueError(
+            f"dynamic_poses has shape {poses.shape}, expected ({len(dynamic)}, 7) "
+            f"for {[o.name for o in dynamic]}"
+        )
+    if not np.all(np.isfinite(poses)):
+        raise ValueError("dynamic_poses contains NaN or inf")
+    placed: list[tuple[ObjectSpec, np.ndarray]] = [
+        (o, o.initial_pose.as_array()) for o in scene_spec.by_role("static")
+    ]
+    keep = np.ones(len(dynamic), dtype=bool) if hidden is None else ~_as_numpy(hidden).astype(bool)
+    placed += [(o, p) for o, p, k in zip(dynamic, poses, keep) if k]
+    return placed
+
+
+def _bounds_and_table(
+    scene_spec: SceneSpec, world: list[tuple[ObjectSpec, np.ndarray]]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Bounds of what is drawn (the objects plus a margin, resting on the table top) and the
+    table's polygons within them.
+    """
+    points = np.concatenate([v for _, v in world])
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    top = scene_spec.table.top_z
+    margin = 0.15 * float(np.max(hi[:2] - lo[:2])) + 0.05
+    lo[:2] -= margin
+    hi[:2] += margin
+    lo[2] = min(lo[2], top)
+    hi[2] = max(hi[2], top + 0.05)
+    table = _table_polygons(scene_spec, lo, hi)
+    if table is not None:
+        thickness = min(0.05, (scene_spec.table.size or (0, 0, 0.05))[2])
+        lo[2] = min(lo[2], top - thickness)
+    return lo, hi, table
+
+
+def _object_faces(
+    world: list[tuple[ObjectSpec, np.ndarray]],
+    colours: dict[str, tuple[float, float, float]],
+    towards_viewer: np.ndarray,
+    light: np.ndarray,
+) -> Poly3DCollection:
+    """Every object's faces in one shaded collection (so matplotlib sorts them together)."""
+    faces, colours_per_face = [], []
+    for obj, vertices in world:
+        mesh = _draw_mesh(obj)
+        tris = vertices[mesh.faces]
+        if mesh.is_volume:  # closed and consistently wound: drop the faces turned away
+            normals = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+            tris = tris[normals @ towards_viewer > 0.0]
+        faces.append(tris)
+        colours_per_face.append(np.broadcast_to(colours[obj.name], (len(tris), 3)))
+    return _shaded(np.concatenate(faces), np.concatenate(colours_per_face), light, zorder=1)
+
+
+def _set_axes(ax, lo: np.ndarray, hi: np.ndarray, view: tuple[float, float]) -> None:
+    """Equal scales on all three axes, an orthographic view, small labels."""
+    elev, azim = view
+    span = np.maximum(hi - lo, 1e-3)
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_zlim(lo[2], hi[2])
+    ax.set_box_aspect(tuple(span), zoom=0.9)  # equal scale on all three axes
+    ax.view_init(elev=elev, azim=azim)
+    ax.set_proj_type("ortho")  # so that the faces culled above are exactly the hidden ones
+    ax.set_xlabel("x (m)", fontsize=8)
+    ax.set_ylabel("y (m)", fontsize=8)
+    ax.set_zlabel("z (m)", fontsize=8)
+    ax.tick_params(labelsize=7)
+    for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
+        axis.pane.set_alpha(0.15)
 
 
 def _as_numpy(x: Any) -> np.ndarray:

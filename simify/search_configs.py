@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 from simify_scene.plan_format import DEFAULT_DROP_GAP
+from simify_scene.registry import Registry
 
 
 @dataclass(frozen=True)
@@ -55,9 +56,12 @@ class SearchConfig:
 #: a hand-built tower 3 points.
 RELEASE_GAP = (0.002, 0.005)
 
-#: Configs of the built-in tasks; any other id (``Simify-Scene``) gets ``SearchConfig()``.
-SEARCH_CONFIGS: dict[str, SearchConfig] = {
-    "Simify-Stacking": SearchConfig(
+#: Configs of the built-in tasks by env id; any other id (``Simify-Scene``) gets
+#: ``SearchConfig()``.
+SEARCH_CONFIGS: Registry[SearchConfig] = Registry("search config")
+SEARCH_CONFIGS.register(
+    "Simify-Stacking",
+    SearchConfig(
         generations=32,
         height_mode="drop",
         drop_gap=RELEASE_GAP,
@@ -70,7 +74,10 @@ SEARCH_CONFIGS: dict[str, SearchConfig] = {
             "seeds 5-9"
         ),
     ),
-    "Simify-Cantilever": SearchConfig(
+)
+SEARCH_CONFIGS.register(
+    "Simify-Cantilever",
+    SearchConfig(
         height_mode="drop",
         drop_gap=RELEASE_GAP,
         why=(
@@ -81,7 +88,10 @@ SEARCH_CONFIGS: dict[str, SearchConfig] = {
             "vs 81.9 % on seeds 0-4 and 83.9 vs 82.6 % on seeds 5-9"
         ),
     ),
-    "Simify-Dominoes": SearchConfig(
+)
+SEARCH_CONFIGS.register(
+    "Simify-Dominoes",
+    SearchConfig(
         generations=48,
         why=(
             "48 generations instead of 16 score 96.8 +- 0.9 vs 94.7 +- 2.3 % (5 seeds; 32 "
@@ -89,9 +99,9 @@ SEARCH_CONFIGS: dict[str, SearchConfig] = {
             "3 minutes"
         ),
     ),
-}
+)
 
 
 def search_config(env_id: str) -> SearchConfig:
     """The search config of ``env_id`` (the defaults for an id without its own)."""
-    return SEARCH_CONFIGS.get(env_id, SearchConfig())
+    return SEARCH_CONFIGS.get(env_id) if env_id in SEARCH_CONFIGS else SearchConfig()

@@ -1,4 +1,9 @@
-"""Registered env ids: the three built-in scenes and ``Simify-Scene`` for any scene directory."""
+"""Registered env ids: the three built-in scenes and ``Simify-Scene`` for any scene directory.
+
+Each id is registered twice in one call (:func:`register`): with ManiSkill, so that
+``gym.make(id, ...)`` builds it, and in :data:`ENVS`, the project's registry of env ids, from
+which :data:`ENV_IDS` is read.
+"""
 
 from __future__ import annotations
 
@@ -6,11 +11,17 @@ from mani_skill.utils.registration import register_env
 
 from simify_gym.builtin import builtin_scene_dir
 from simify_gym.env import ArrangementEnv
+from simify_scene.registry import Registry
 
-ENV_IDS = ("Simify-Stacking", "Simify-Cantilever", "Simify-Dominoes", "Simify-Scene")
+#: Env id -> env class.
+ENVS: Registry[type[ArrangementEnv]] = Registry("env id")
 
 
-@register_env("Simify-Scene")
+def register(env_id: str, cls: type[ArrangementEnv]) -> type[ArrangementEnv]:
+    """Register ``cls`` as ``env_id`` with ManiSkill (for ``gym.make``) and in :data:`ENVS`."""
+    return ENVS.register(env_id, register_env(env_id)(cls))
+
+
 class SceneArrangementEnv(ArrangementEnv):
     """Arrangement search on a scene directory: ``gym.make("Simify-Scene", scene=DIR)``."""
 
@@ -37,9 +48,13 @@ def _builtin(env_id: str, scene_name: str) -> type[ArrangementEnv]:
             "__module__": __name__,
         },
     )
-    return register_env(env_id)(cls)
+    return register(env_id, cls)
 
 
 StackingEnv = _builtin("Simify-Stacking", "stacking")
 CantileverEnv = _builtin("Simify-Cantilever", "cantilever")
 DominoesEnv = _builtin("Simify-Dominoes", "dominoes")
+register("Simify-Scene", SceneArrangementEnv)
+
+#: Every registered id, in registration order.
+ENV_IDS: tuple[str, ...] = ENVS.names()

@@ -73,31 +73,11 @@ def make_plan(
         PlanError: The assembled plan violates the schema (e.g. a bad ``optimizer`` dict).
 
     """
-    arrangement = env.decode(action)
-    if len(arrangement) != 1:
-        raise ValueError(f"make_plan needs one arrangement, got a batch of {len(arrangement)}")
-    order = np.asarray(arrangement.order[0], dtype=int)
-    poses = np.array(arrangement.poses[0], dtype=np.float64)
+    order, poses = _goals(env, action, goal_poses)
     movable = env.scene_spec.movable
-    if env.height_mode == "drop":
-        if goal_poses is None:
-            raise ValueError(
-                "height_mode 'drop': the action's z is a gap, not a height; pass the resolved "
-                "goal_poses (M, 7) of the movable objects"
-            )
-        goals = _as_numpy(goal_poses).astype(np.float64)
-        if goals.shape != (len(movable), 7):
-            raise ValueError(f"goal_poses has shape {goals.shape}, expected ({len(movable)}, 7)")
-        poses[:, 2] = goals[:, 2]
-    spec: SceneSpec = env.scene_spec
     plan: dict[str, Any] = {
         "format": FORMAT,
-        "scene": {
-            "env_id": env_id,
-            "path": None if scene_path is None else os.fspath(scene_path),
-            "name": spec.name,
-            "sha256": spec.sha256,
-        },
+        "scene": _scene_entry(env.scene_spec, env_id, scene_path),
         "objects": [
             {"name": movable[i].name, "goal_pose": _pose_dict(poses[i])} for i in order.tolist()
         ],
@@ -127,6 +107,42 @@ def make_plan(
         plan["notes"] = str(notes)
     validate_plan(plan)
     return plan
+
+
+def _goals(env: Any, action: Any, goal_poses: Any) -> tuple[np.ndarray, np.ndarray]:
+    """The order ``(M,)`` and absolute goal poses ``(M, 7)`` of one action.
+
+    In drop mode the action's z is a gap: the heights come from the resolved ``goal_poses``.
+    """
+    arrangement = env.decode(action)
+    if len(arrangement) != 1:
+        raise ValueError(f"make_plan needs one arrangement, got a batch of {len(arrangement)}")
+    order = np.asarray(arrangement.order[0], dtype=int)
+    poses = np.array(arrangement.poses[0], dtype=np.float64)
+    if env.height_mode == "drop":
+        movable = env.scene_spec.movable
+        if goal_poses is None:
+            raise ValueError(
+                "height_mode 'drop': the action's z is a gap, not a height; pass the resolved "
+                "goal_poses (M, 7) of the movable objects"
+            )
+        goals = _as_numpy(goal_poses).astype(np.float64)
+        if goals.shape != (len(movable), 7):
+            raise ValueError(f"goal_poses has shape {goals.shape}, expected ({len(movable)}, 7)")
+        poses[:, 2] = goals[:, 2]
+    return order, poses
+
+
+def _scene_entry(
+    spec: SceneSpec, env_id: str | None, scene_path: str | os.PathLike | None
+) -> dict[str, Any]:
+    """The plan's ``scene``: how to find the scene again, and the hash that pins it."""
+    return {
+        "env_id": env_id,
+        "path": None if scene_path is None else os.fspath(scene_path),
+        "name": spec.name,
+        "sha256": spec.sha256,
+    }
 
 
 def _pose_dict(pose: np.ndarray) -> dict[str, list[float]]:

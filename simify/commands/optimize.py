@@ -72,6 +72,14 @@ def add_parser(sub) -> None:
     opt.add_argument("--seed", type=int, default=0)
     opt.add_argument("--out", default=None, help="results folder (default results/ENV_ID)")
     opt.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
+    _add_compute_arguments(opt)
+    _add_encoding_arguments(opt)
+    opt.add_argument("--quiet", action="store_true", help="no progress bar")
+    opt.set_defaults(func=cmd_optimize)
+
+
+def _add_compute_arguments(opt) -> None:
+    """Where the rollouts run: processes, Ray workers or a cluster, the physics backend."""
     opt.add_argument(
         "--processes",
         type=int,
@@ -91,6 +99,11 @@ def add_parser(sub) -> None:
         help="join the Ray cluster at ADDR (HOST:PORT, ray://HOST:PORT or auto) instead of"
         " starting a local one; --workers defaults to its CPUs",
     )
+    opt.add_argument("--sim-backend", default="auto", choices=["auto", "cpu", "gpu"])
+
+
+def _add_encoding_arguments(opt) -> None:
+    """What an action's z means: an absolute height or a drop gap, and the gaps' range."""
     opt.add_argument(
         "--height-mode",
         default=None,
@@ -104,9 +117,6 @@ def add_parser(sub) -> None:
         help="range of the drop gap above the surface below (m), with --height-mode drop"
         f" ({_defaults('drop_gap')})",
     )
-    opt.add_argument("--sim-backend", default="auto", choices=["auto", "cpu", "gpu"])
-    opt.add_argument("--quiet", action="store_true", help="no progress bar")
-    opt.set_defaults(func=cmd_optimize)
 
 
 def _drop_gap(text: str | None, default: tuple[float, float]) -> tuple[float, float]:
