@@ -9,7 +9,7 @@ object alone) and at high occlusion (another YCB object in front hides about 40 
 object's pixels are cut out with the renderer's instance mask, so the table measures completion
 alone. Methods: ``geometric`` (the default completion), ``tsdf`` (visible surface only, the
 paper's TSDF-EA) and ``hull`` (convex hull of the points and their shadow on the table: the
-floor of DESIGN.md). Metrics after ICP alignment (``real2sim.metrics``), averaged over seeds.
+floor of docs/design.md). Metrics after ICP alignment (``real2sim.metrics``), averaged over seeds.
 
 Then a three-object scene goes from an RGB-D folder to a loaded, stepped env, timed.
 """

@@ -4,6 +4,10 @@ Each stage is a registered backend (see ``real2sim.segmentation``, ``real2sim.co
 and each writes what it made under ``stages/`` in the output folder: the masks, every object's
 partial cloud, every completed mesh, the physics. The scene, the report and the stage outputs
 are assembled in a temporary folder and appear together, or not at all.
+
+This module holds the run's configuration (:class:`Real2SimConfig`), :func:`run_real2sim` and
+one private function per stage (load, segment, check roles, reconstruct each object, export);
+the result types live in :mod:`real2sim.results` and are re-exported here.
 """
 
 from __future__ import annotations
@@ -23,13 +27,14 @@ import numpy as np
 import trimesh
 
 from real2sim import report
-from real2sim.completion import Completion, make_completer
+from real2sim.completion import Completer, make_completer
 from real2sim.export import ExportObject, export_scene, table_block
 from real2sim.frames import Real2SimError, RGBDFrame
 from real2sim.inputs import load_input
-from real2sim.observations import Segmentation
-from real2sim.physics import PhysicalProperties, PhysicsConfig, physical_properties
+from real2sim.observations import ObjectObservation, Segmentation
+from real2sim.physics import PhysicsConfig, physical_properties
 from real2sim.refine import refine_pose
+from real2sim.results import ObjectResult, Real2SimResult, object_summary
 from real2sim.roles import Roles, TaskObject, check_task_roles, default_task
 from real2sim.segmentation import make_segmenter
 
@@ -57,32 +62,6 @@ class Real2SimConfig:
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
     roles: Roles = field(default_factory=Roles)
     name: str | None = None
-
-
-@dataclass
-class ObjectResult:
-    """Everything the pipeline made of one object."""
-
-    number: int
-    name: str
-    role: str
-    points: np.ndarray
-    completion: Completion
-    mesh: trimesh.Trimesh
-    fitness: float
-    rmse: float
-    physics: PhysicalProperties
-
-
-@dataclass
-class Real2SimResult:
-    """The scene folder and what went into it."""
-
-    scene_dir: Path
-    segmentation: Segmentation
-    objects: list[ObjectResult]
-    task: dict
-    seconds: dict[str, float]
 
 
 def safe_name(text: str, taken: set[str]) -> str:
@@ -126,14 +105,38 @@ def run_real2sim(
     if out_dir.exists() and not overwrite:
         raise FileExistsError(f"{out_dir}: exists; pass overwrite=True (--overwrite) to replace")
     # completion, registration and physics are summed over objects (they run in parallel);
-    # objects_wall is their wall time, total the whole run's.
+    # objects_wall is their wall time, total the whole run's. The result holds this very dict,
+    # so the report (written during the export) has every stage's time but the export's.
     seconds: dict[str, float] = {}
     begin = time.perf_counter()
-    source = None
-    if not isinstance(frames, list):
-        source = str(frames)
-        frames = load_input(frames)
+    frames, source = _load_frames(frames)
+    segmentation = _segment(frames, config, seconds, say)
+    _check_roles(segmentation, config, out_dir)
+    objects = _reconstruct_objects(segmentation, config, seconds, say)
+    task = default_task(
+        config.task, [TaskObject(o.name, o.role, o.mesh) for o in objects], config.roles
+    )
+    result = Real2SimResult(out_dir, segmentation, objects, task, seconds)
+    _export(result, config, source, overwrite)
+    seconds["total"] = time.perf_counter() - begin
+    say(f"wrote {out_dir} ({seconds['total']:.1f} s)")
+    return result
 
+
+def _load_frames(frames: list[RGBDFrame] | str | Path) -> tuple[list[RGBDFrame], str | None]:
+    """The frames, and the input folder they were read from (None when given as frames)."""
+    if isinstance(frames, list):
+        return frames, None
+    return load_input(frames), str(frames)
+
+
+def _segment(
+    frames: list[RGBDFrame],
+    config: Real2SimConfig,
+    seconds: dict[str, float],
+    say: Callable[[str], None],
+) -> Segmentation:
+    """Run the configured segmenter; its time goes to ``seconds["segmentation"]``."""
     start = time.perf_counter()
     segmentation = make_segmenter(config.segmenter, **config.segmenter_config).segment(frames)
     seconds["segmentation"] = time.perf_counter() - start
@@ -141,6 +144,17 @@ def run_real2sim(
     say(f"segmentation ({config.segmenter}): {count} objects in {seconds['segmentation']:.1f} s")
     for line in segmentation.skipped:
         say(f"  skipped: {line}")
+    return segmentation
+
+
+def _check_roles(segmentation: Segmentation, config: Real2SimConfig, out_dir: Path) -> None:
+    """Check the roles against the objects found and the task.
+
+    Raises:
+        Real2SimError: The roles do not fit; the numbered masks are written beside ``out_dir``
+            (as ``<name>-masks.png``) and the message says where.
+    """
+    count = len(segmentation.objects)
     try:
         config.roles.check(count)
         check_task_roles(config.task, config.roles, count)
@@ -152,28 +166,26 @@ def run_real2sim(
         raise Real2SimError(
             exc.file, exc.field, f"{exc.reason}; the objects' numbers are drawn in {preview}"
         ) from None
-    seg_objects = segmentation.objects
 
+
+def _reconstruct_objects(
+    segmentation: Segmentation,
+    config: Real2SimConfig,
+    seconds: dict[str, float],
+    say: Callable[[str], None],
+) -> list[ObjectResult]:
+    """Complete, refine and give physics to every object, one line logged per object.
+
+    The per-object stage times are summed into ``seconds`` (``completion``, ``registration``,
+    ``physics``); ``objects_wall`` is the wall time of them all.
+    """
+    seg_objects = segmentation.objects
     completer = make_completer(config.completer, **config.completer_config)
     taken: set[str] = set()
     names = [safe_name(config.roles.names.get(o.number) or o.label, taken) for o in seg_objects]
 
     def reconstruct(k: int) -> tuple[ObjectResult, tuple[float, float, float]]:
-        obs, name = seg_objects[k], names[k]
-        t0 = time.perf_counter()
-        completion = completer.complete(obs, segmentation.frames)
-        t1 = time.perf_counter()
-        mesh, fitness, rmse = completion.mesh, float("nan"), float("nan")
-        if config.refine:
-            mesh, fitness, rmse = refine_pose(completion.mesh, obs.points)
-        t2 = time.perf_counter()
-        physics = physical_properties(mesh, name, obs.number, config.physics)
-        t3 = time.perf_counter()
-        role = config.roles.role(obs.number)
-        result = ObjectResult(
-            obs.number, name, role, obs.points, completion, mesh, fitness, rmse, physics
-        )
-        return result, (t1 - t0, t2 - t1, t3 - t2)
+        return _reconstruct(seg_objects[k], names[k], completer, segmentation.frames, config)
 
     # Objects are independent, and CoACD and open3d release the GIL: one thread per core.
     objects: list[ObjectResult] = []
@@ -193,11 +205,40 @@ def run_real2sim(
                 f" residual {obj.completion.residual * 1000:.1f} mm ({tc + tr + tp:.1f} s)"
             )
     seconds["objects_wall"] = time.perf_counter() - start
+    return objects
 
-    task = default_task(
-        config.task, [TaskObject(o.name, o.role, o.mesh) for o in objects], config.roles
+
+def _reconstruct(
+    obs: ObjectObservation,
+    name: str,
+    completer: Completer,
+    frames: list[RGBDFrame],
+    config: Real2SimConfig,
+) -> tuple[ObjectResult, tuple[float, float, float]]:
+    """One object: complete, refine (if configured), physics.
+
+    Returns:
+        The object's result and the seconds its completion, registration and physics took.
+    """
+    t0 = time.perf_counter()
+    completion = completer.complete(obs, frames)
+    t1 = time.perf_counter()
+    mesh, fitness, rmse = completion.mesh, float("nan"), float("nan")
+    if config.refine:
+        mesh, fitness, rmse = refine_pose(completion.mesh, obs.points)
+    t2 = time.perf_counter()
+    physics = physical_properties(mesh, name, obs.number, config.physics)
+    t3 = time.perf_counter()
+    role = config.roles.role(obs.number)
+    result = ObjectResult(
+        obs.number, name, role, obs.points, completion, mesh, fitness, rmse, physics
     )
-    exports = [
+    return result, (t1 - t0, t2 - t1, t3 - t2)
+
+
+def _export_objects(objects: list[ObjectResult]) -> list[ExportObject]:
+    """The scene file's view of each object: mesh, collision parts, physics, provenance."""
+    return [
         ExportObject(
             number=o.number,
             name=o.name,
@@ -212,7 +253,13 @@ def run_real2sim(
         )
         for o in objects
     ]
-    provenance = {
+
+
+def _provenance(
+    source: str | None, config: Real2SimConfig, objects: list[ObjectResult]
+) -> dict[str, Any]:
+    """The scene's provenance block: the input, the backends of every stage, each object's fit."""
+    return {
         "input": source,
         "backends": {
             "segmentation": config.segmenter,
@@ -222,7 +269,18 @@ def run_real2sim(
         },
         "objects": {o.name: {"number": o.number, "fit": o.completion.fit} for o in objects},
     }
-    result = Real2SimResult(out_dir, segmentation, objects, task, seconds)
+
+
+def _export(
+    result: Real2SimResult, config: Real2SimConfig, source: str | None, overwrite: bool
+) -> None:
+    """Write the scene, the stage outputs and the report; its time goes to ``seconds["export"]``.
+
+    :func:`~real2sim.export.export_scene` assembles everything in a temporary folder that
+    replaces ``result.scene_dir`` at the end, so a failure leaves no half-written scene.
+    """
+    exports = _export_objects(result.objects)
+    provenance = _provenance(source, config, result.objects)
 
     def extra(folder: Path) -> None:
         _write_stages(folder / "stages", result)
@@ -230,19 +288,16 @@ def run_real2sim(
 
     start = time.perf_counter()
     export_scene(
-        out_dir,
+        result.scene_dir,
         exports,
-        task,
-        table_block(exports, segmentation.table_extent),
-        name=config.name or out_dir.name,
+        result.task,
+        table_block(exports, result.segmentation.table_extent),
+        name=config.name or result.scene_dir.name,
         provenance=provenance,
         extra=extra,
         overwrite=overwrite,
     )
-    seconds["export"] = time.perf_counter() - start
-    seconds["total"] = time.perf_counter() - begin
-    say(f"wrote {out_dir} ({seconds['total']:.1f} s)")
-    return result
+    result.seconds["export"] = time.perf_counter() - start
 
 
 def _write_stages(folder: Path, result: Real2SimResult) -> None:
@@ -279,27 +334,6 @@ def _write_stages(folder: Path, result: Real2SimResult) -> None:
         "seconds": result.seconds,
     }
     (folder / "stages.json").write_text(json.dumps(summary, indent=2) + "\n")
-
-
-def object_summary(obj: ObjectResult) -> dict[str, Any]:
-    """Per-object numbers for the report and the stage summary."""
-    return {
-        "number": obj.number,
-        "name": obj.name,
-        "role": obj.role,
-        "points": int(len(obj.points)),
-        "fit": obj.completion.fit,
-        "residual_m": float(obj.completion.residual),
-        "watertight": bool(obj.mesh.is_watertight),
-        "size_m": [round(float(v), 4) for v in obj.mesh.extents],
-        "icp_fitness": None if np.isnan(obj.fitness) else round(obj.fitness, 4),
-        "icp_rmse_m": None if np.isnan(obj.rmse) else round(obj.rmse, 5),
-        "mass_kg": round(float(obj.physics.mass), 4),
-        "volume_source": obj.physics.volume_source,
-        "parts": len(obj.physics.collision.parts),
-        "collision": obj.physics.collision.method,
-        "notes": [*obj.completion.notes, *obj.physics.notes],
-    }
 
 
 __all__ = [

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import cv2
 import matplotlib
@@ -18,10 +17,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from real2sim.frames import Intrinsics, RGBDFrame, look_at, transform  # noqa: E402
+from real2sim.results import ObjectResult, Real2SimResult, object_summary  # noqa: E402
 from real2sim.rgbd_renderer import render  # noqa: E402
-
-if TYPE_CHECKING:
-    from real2sim.pipeline import ObjectResult, Real2SimResult
 
 PANEL = Intrinsics(fx=260.0, fy=260.0, cx=120.0, cy=120.0, width=240, height=240)
 
@@ -125,8 +122,6 @@ def write_masks_preview(path: Path, segmentation) -> None:
 
 def write_report(folder: Path, result: Real2SimResult) -> None:
     """``masks.png``, ``objects.png``, ``report.json`` and ``report.md`` in ``folder``."""
-    from real2sim.pipeline import object_summary
-
     folder.mkdir(parents=True)
     seg = result.segmentation
     numbers = [o.number for o in seg.objects]

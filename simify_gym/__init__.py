@@ -14,6 +14,7 @@ warnings.filterwarnings("ignore", message="Failed to find system libvulkan", cat
 
 from simify_gym.codec import Arrangement, ArrangementCodec  # noqa: E402
 from simify_gym.env import ArrangementEnv  # noqa: E402
+from simify_gym.env_config import EnvConfig  # noqa: E402
 from simify_gym.env_ids import ENV_IDS  # noqa: E402
 from simify_gym.rollout import SettleConfig  # noqa: E402
 from simify_scene.errors import SceneError, SimulationBuildError  # noqa: E402
@@ -24,6 +25,7 @@ __all__ = [
     "Arrangement",
     "ArrangementCodec",
     "ArrangementEnv",
+    "EnvConfig",
     "SceneError",
     "SceneSpec",
     "SettleConfig",

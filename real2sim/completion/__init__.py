@@ -13,7 +13,6 @@ from real2sim.completion.base import (
     Completion,
     CompletionError,
     make_completer,
-    register_completer,
 )
 from real2sim.completion.geometric import GeometricCompleter
 from real2sim.completion.image_to_3d import ImageTo3DCompleter
@@ -29,5 +28,4 @@ __all__ = [
     "ImageTo3DCompleter",
     "TSDFCompleter",
     "make_completer",
-    "register_completer",
 ]

@@ -1,20 +1,21 @@
 """The completion stage's interface: a partial view of an object in, a whole mesh out.
 
-Every backend subclasses :class:`Completer` and registers itself in :data:`COMPLETERS` with
-:func:`register_completer`; :func:`make_completer` builds one by name. Meshes are in the world
+Every backend subclasses :class:`Completer` and registers itself in :data:`COMPLETERS` (a
+:class:`~simify_scene.registry.Registry`) with ``@COMPLETERS.register("name")``;
+:func:`make_completer` builds one by name. Meshes are in the world
 frame of the observation (z up, the table top at z = 0).
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import trimesh
 
 from real2sim.frames import Real2SimError, RGBDFrame
 from real2sim.observations import ObjectObservation
+from simify_scene.registry import Registry
 
 
 class CompletionError(Real2SimError):
@@ -59,7 +60,7 @@ class Completion:
 class Completer(ABC):
     """A completion backend."""
 
-    #: Registry name of the backend.
+    #: Registry name of the backend, set by ``COMPLETERS.register``.
     name: str = ""
 
     @abstractmethod
@@ -78,19 +79,8 @@ class Completer(ABC):
         """
 
 
-#: Backend name -> class.
-COMPLETERS: dict[str, type[Completer]] = {}
-
-
-def register_completer(name: str) -> Callable[[type[Completer]], type[Completer]]:
-    """Class decorator that adds a backend to :data:`COMPLETERS` under ``name``."""
-
-    def decorate(cls: type[Completer]) -> type[Completer]:
-        cls.name = name
-        COMPLETERS[name] = cls
-        return cls
-
-    return decorate
+#: Backend name -> class; a backend registers itself with ``@COMPLETERS.register("name")``.
+COMPLETERS: Registry[type[Completer]] = Registry("completion backend")
 
 
 def make_completer(name: str, **config: object) -> Completer:
@@ -100,10 +90,8 @@ def make_completer(name: str, **config: object) -> Completer:
         ValueError: No backend of that name (the message lists the valid ones), or a config
             key the backend does not take.
     """
-    if name not in COMPLETERS:
-        valid = ", ".join(sorted(COMPLETERS))
-        raise ValueError(f"unknown completion backend {name!r}; valid backends: {valid}")
+    cls = COMPLETERS.get(name)
     try:
-        return COMPLETERS[name](**config)
+        return cls(**config)
     except TypeError as error:
         raise ValueError(f"completion backend {name!r}: bad config {config}: {error}") from error

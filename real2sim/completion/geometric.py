@@ -25,7 +25,7 @@ from collections.abc import Callable
 import numpy as np
 import trimesh
 
-from real2sim.completion.base import Completer, Completion, CompletionError, register_completer
+from real2sim.completion.base import COMPLETERS, Completer, Completion, CompletionError
 from real2sim.completion.evidence import (
     FreeSpace,
     camera_centres,
@@ -76,7 +76,7 @@ def score_mesh(
     return score, float(np.median(d)), share
 
 
-@register_completer("geometric")
+@COMPLETERS.register("geometric")
 class GeometricCompleter(Completer):
     """Shape completion from the support plane and symmetry; no model weights.
 

@@ -24,11 +24,11 @@ import trimesh
 from scipy import ndimage
 
 from real2sim.completion.base import (
+    COMPLETERS,
     BackendUnavailableError,
     Completer,
     Completion,
     CompletionError,
-    register_completer,
 )
 from real2sim.completion.evidence import clean_points, point_distances
 from real2sim.frames import RGBDFrame
@@ -126,7 +126,7 @@ def object_crop(
     return rgba, near & in_front, np.array([top, bottom, left, right])
 
 
-@register_completer("image_to_3d")
+@COMPLETERS.register("image_to_3d")
 class ImageTo3DCompleter(Completer):
     """Hunyuan3D-2 shape generation (optionally after amodal inpainting), scaled by ICP.
 

@@ -12,13 +12,13 @@ import numpy as np
 import open3d as o3d
 import trimesh
 
-from real2sim.completion.base import Completer, Completion, CompletionError, register_completer
+from real2sim.completion.base import COMPLETERS, Completer, Completion, CompletionError
 from real2sim.completion.evidence import clean_points, point_distances
 from real2sim.frames import RGBDFrame
 from real2sim.observations import ObjectObservation
 
 
-@register_completer("tsdf")
+@COMPLETERS.register("tsdf")
 class TSDFCompleter(Completer):
     """Visible geometry only, by TSDF fusion of the object's masked depth.
 

@@ -16,7 +16,6 @@ from real2sim.segmentation.base import (
     TableSettings,
     fit_table,
     make_segmenter,
-    register_segmenter,
 )
 from real2sim.segmentation.geometric import GeometricSegmenter
 from real2sim.segmentation.mask_files import MaskFileSegmenter
@@ -36,5 +35,4 @@ __all__ = [
     "TableSettings",
     "fit_table",
     "make_segmenter",
-    "register_segmenter",
 ]

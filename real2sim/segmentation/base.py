@@ -23,15 +23,13 @@ from scipy.spatial import ConvexHull, Delaunay
 
 from real2sim.frames import Real2SimError, RGBDFrame, transform
 from real2sim.observations import ObjectObservation, Segmentation
-
-#: Backend name -> class; filled by :func:`register_segmenter`.
-SEGMENTERS: dict[str, type[Segmenter]] = {}
+from simify_scene.registry import Registry
 
 
 class Segmenter(ABC):
     """A segmentation backend: frames in, the table and numbered objects out."""
 
-    #: The registry name, set by :func:`register_segmenter`.
+    #: The registry name, set by ``SEGMENTERS.register``.
     name: ClassVar[str] = ""
 
     @abstractmethod
@@ -49,17 +47,8 @@ class Segmenter(ABC):
         """
 
 
-def register_segmenter(name: str):
-    """Class decorator: register a :class:`Segmenter` under ``name``."""
-
-    def decorate(cls: type[Segmenter]) -> type[Segmenter]:
-        if name in SEGMENTERS and SEGMENTERS[name] is not cls:
-            raise ValueError(f"segmentation backend {name!r} is already registered")
-        cls.name = name
-        SEGMENTERS[name] = cls
-        return cls
-
-    return decorate
+#: Backend name -> class; a backend registers itself with ``@SEGMENTERS.register("name")``.
+SEGMENTERS: Registry[type[Segmenter]] = Registry("segmentation backend")
 
 
 def make_segmenter(name: str, **config) -> Segmenter:
@@ -69,11 +58,7 @@ def make_segmenter(name: str, **config) -> Segmenter:
         ValueError: Unknown name (the message lists the valid ones), unknown option, or a
             required option missing.
     """
-    if name not in SEGMENTERS:
-        raise ValueError(
-            f"unknown segmentation backend {name!r}; valid: {', '.join(sorted(SEGMENTERS))}"
-        )
-    cls = SEGMENTERS[name]
+    cls = SEGMENTERS.get(name)
     params = inspect.signature(cls.__init__).parameters
     known = [p for p in params if p != "self"]
     unknown = sorted(set(config) - set(known))

@@ -37,13 +37,13 @@ from scipy.spatial import cKDTree
 from real2sim.frames import RGBDFrame
 from real2sim.observations import Segmentation
 from real2sim.segmentation.base import (
+    SEGMENTERS,
     Segmenter,
     TableFit,
     TableSettings,
     centre_on_objects,
     fit_table,
     observations,
-    register_segmenter,
     segmentation,
 )
 
@@ -51,7 +51,7 @@ from real2sim.segmentation.base import (
 _FRAGMENT = ("too small", "too thin", "too flat")
 
 
-@register_segmenter("geometric")
+@SEGMENTERS.register("geometric")
 @dataclass
 class GeometricSegmenter(Segmenter):
     """Table plane by RANSAC, objects as DBSCAN clusters above it, refined with the colours.
@@ -657,11 +657,30 @@ def refine_labels(
         The cleaned labels (a new array).
     """
     labels = labels.copy()
+    _grow_labels(labels, frame, heights, grow_height, grow_pixels, step_ratio)
+    _drop_specks(labels, speck_fraction, min_speck)
+    _fill_depth_holes(labels, frame.valid, fill_share)
+    if table_color is not None:
+        labels = _fill_enclosed(labels, frame, heights, grow_height, table_color, enclose_share)
+    return labels
+
+
+def _grow_labels(
+    labels: np.ndarray,
+    frame: RGBDFrame,
+    heights: np.ndarray,
+    grow_height: float,
+    grow_pixels: int,
+    step_ratio: float,
+) -> None:
+    """Grow each label over the low pixels at its foot, where the depth is continuous (in place).
+
+    See :func:`refine_labels` (``grow_height``, ``grow_pixels``, ``step_ratio``).
+    """
     valid = frame.valid
     depth = np.where(valid, frame.depth, np.inf).astype(np.float64)
     free = valid & (np.nan_to_num(heights, nan=-1.0) > grow_height)
     step = step_ratio * np.where(valid, depth, 0.0) / frame.intrinsics.fx
-    kernel = np.ones((3, 3), np.uint8)
     shifts = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx]
     for _ in range(grow_pixels):
         add = np.zeros_like(labels)
@@ -674,12 +693,27 @@ def refine_labels(
         if not add.any():
             break
         labels[add > 0] = add[add > 0]
+
+
+def _drop_specks(labels: np.ndarray, speck_fraction: float, min_speck: int) -> None:
+    """Unlabel the small pieces of each label (in place).
+
+    See :func:`refine_labels` (``speck_fraction``, ``min_speck``).
+    """
     for label in np.unique(labels[labels > 0]):
         mask = (labels == label).astype(np.uint8)
         n, comp, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
         areas = stats[1:, cv2.CC_STAT_AREA]
         small = np.flatnonzero(areas < max(min_speck, speck_fraction * areas.max())) + 1
         labels[np.isin(comp, small)] = 0
+
+
+def _fill_depth_holes(labels: np.ndarray, valid: np.ndarray, fill_share: float) -> None:
+    """Give each invalid-depth region bordered mostly by objects to the nearest labels (in place).
+
+    See :func:`refine_labels` (``fill_share``).
+    """
+    kernel = np.ones((3, 3), np.uint8)
     holes, count = ndimage.label(~valid, structure=np.ones((3, 3)))
     if count:
         ring = valid & (ndimage.grey_dilation(holes, footprint=kernel.astype(bool)) > 0)
@@ -692,9 +726,6 @@ def refine_labels(
         if target.any():
             _, (iy, ix) = ndimage.distance_transform_edt(labels == 0, return_indices=True)
             labels[target] = labels[iy[target], ix[target]]
-    if table_color is not None:
-        labels = _fill_enclosed(labels, frame, heights, grow_height, table_color, enclose_share)
-    return labels
 
 
 def _fill_enclosed(

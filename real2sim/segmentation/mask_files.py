@@ -22,12 +22,12 @@ from PIL import Image, UnidentifiedImageError
 from real2sim.frames import Real2SimError, RGBDFrame
 from real2sim.observations import Segmentation
 from real2sim.segmentation.base import (
+    SEGMENTERS,
     Segmenter,
     TableSettings,
     centre_on_objects,
     fit_table,
     observations,
-    register_segmenter,
     segmentation,
 )
 
@@ -37,7 +37,7 @@ LABELS_FILE = "labels.png"
 NAMES_FILE = "names.json"
 
 
-@register_segmenter("masks")
+@SEGMENTERS.register("masks")
 @dataclass
 class MaskFileSegmenter(Segmenter):
     """Objects from mask files; the table plane still comes from the depth.

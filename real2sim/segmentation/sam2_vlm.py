@@ -31,13 +31,13 @@ from scipy.spatial import cKDTree
 from real2sim.frames import Real2SimError, RGBDFrame
 from real2sim.observations import Segmentation
 from real2sim.segmentation.base import (
+    SEGMENTERS,
     Segmenter,
     TableFit,
     TableSettings,
     centre_on_objects,
     fit_table,
     observations,
-    register_segmenter,
     segmentation,
 )
 
@@ -281,7 +281,7 @@ def parse_vlm_answer(text: str, n_regions: int) -> tuple[list[tuple[str, list[in
     return groups, notes
 
 
-@register_segmenter("sam2")
+@SEGMENTERS.register("sam2")
 @dataclass
 class Sam2Segmenter(Segmenter):
     """SAM-2 proposals on each frame, grouped and named by an optional VLM.

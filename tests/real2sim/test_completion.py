@@ -63,7 +63,7 @@ def can_view(can):
 
 def test_registry_lists_backends_on_error():
     assert {"geometric", "tsdf", "image_to_3d"} <= set(COMPLETERS)
-    with pytest.raises(ValueError, match="valid backends: geometric, image_to_3d, tsdf"):
+    with pytest.raises(ValueError, match="valid: geometric, image_to_3d, tsdf"):
         make_completer("poisson")
     with pytest.raises(ValueError, match="bad config"):
         make_completer("geometric", wings=2)

@@ -55,8 +55,10 @@ def test_keywords_and_a_whole_config_build_the_same_env():
     whole = ArrangementEnv(
         builtin_scene_dir("stacking"), num_envs=4, config=EnvConfig(sim_backend="cpu", **settings)
     )
+    through_gym = gym.make("Simify-Stacking", num_envs=4, config=whole.config).unwrapped
+    through_gym.close()
     try:
-        assert by_keywords.config == whole.config
+        assert by_keywords.config == whole.config == through_gym.config
         assert whole.num_copies == 3 and whole.height_mode == "drop"
         actions = np.random.default_rng(0).uniform(-1, 1, (4, whole.codec.dim))
         rewards = []
