@@ -82,13 +82,7 @@ def make_plan(
             {"name": movable[i].name, "goal_pose": _pose_dict(poses[i])} for i in order.tolist()
         ],
         "order": [movable[i].name for i in order.tolist()],
-        "expected": {
-            "reward_mean": float(reward_mean),
-            "reward_std": float(reward_std),
-            "task_score_mean": float(task_score_mean),
-            "task_score_std": float(task_score_std),
-            "rollouts": int(rollouts),
-        },
+        "expected": _expected(reward_mean, reward_std, task_score_mean, task_score_std, rollouts),
         "placement_noise": {
             "position_std": float(env.placement_noise),
             "rotation_std": float(env.rotation_noise),
@@ -107,6 +101,23 @@ def make_plan(
         plan["notes"] = str(notes)
     validate_plan(plan)
     return plan
+
+
+def _expected(
+    reward_mean: float,
+    reward_std: float,
+    task_score_mean: float,
+    task_score_std: float,
+    rollouts: int,
+) -> dict[str, Any]:
+    """The plan's ``expected``: the mean and spread over the rollouts behind them."""
+    return {
+        "reward_mean": float(reward_mean),
+        "reward_std": float(reward_std),
+        "task_score_mean": float(task_score_mean),
+        "task_score_std": float(task_score_std),
+        "rollouts": int(rollouts),
+    }
 
 
 def _goals(env: Any, action: Any, goal_poses: Any) -> tuple[np.ndarray, np.ndarray]:

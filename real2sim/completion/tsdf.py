@@ -1,7 +1,7 @@
 """The ``tsdf`` baseline (the paper's TSDF-EA): fuse the object's masked depth, keep what was seen.
 
 Each frame's depth, outside the object's mask set to invalid, is integrated into an open3d
-``UniformTSDFVolume`` (open3d 0.20's ``ScalableTSDFVolume`` extracts nothing, see DESIGN.md)
+``UniformTSDFVolume`` (open3d 0.20's ``ScalableTSDFVolume`` extracts nothing, see docs/design.md)
 over a cube around the object's points; marching cubes gives the visible surface only. Unseen
 surfaces, the bottom on the table above all, stay open: the mesh is not watertight.
 """

@@ -174,30 +174,18 @@ def cantilever() -> BuiltinScene:
     return BuiltinScene("cantilever", objects, task)
 
 
-def dominoes() -> BuiltinScene:
-    """Knock over a full tea bottle with a tall bottle and a heavy tin can.
-
-    Free: order, x, y, z of both movable objects inside a 70 x 10 x 70 cm box. A static pile
-    of books with one leaning book makes a ramp down towards the target; the can lies on its
-    side so that it can roll.
-    """
+def _book_ramp() -> list[BuiltinObject]:
+    """A static pile of books and one book leaning on it: a ramp down towards +x."""
     ramp_angle = math.atan2(0.10, 0.26)
     pile = shapes.box((0.20, 0.20, 0.10))
     book = shapes.box((0.28, 0.20, 0.03))
-    target = shapes.bottle(
-        radius=0.03, height=0.20, neck_radius=0.015, neck_length=0.03, shoulder_length=0.03
-    )
-    tall = shapes.bottle(
-        radius=0.035, height=0.28, neck_radius=0.014, neck_length=0.06, shoulder_length=0.05
-    )
-    can = shapes.cylinder(radius=0.037, height=0.11)  # a 400 g food can; fits the Panda's hand
     # The leaning book rests with its upper end on the pile and its lower end on the table.
     book_centre = [
         0.10 + 0.13 * math.cos(ramp_angle) - 0.015 * math.sin(ramp_angle),
         0.0,
         0.10 - 0.13 * math.sin(ramp_angle) + 0.015 * math.cos(ramp_angle) - 0.002,
     ]
-    objects = [
+    return [
         BuiltinObject(
             "book_pile", "static", pile, [0.0, 0.0, 0.05], friction=0.5, description="pile of books"
         ),
@@ -210,6 +198,25 @@ def dominoes() -> BuiltinScene:
             friction=0.5,
             description="book leaning on the pile: a ramp down towards +x",
         ),
+    ]
+
+
+def dominoes() -> BuiltinScene:
+    """Knock over a full tea bottle with a tall bottle and a heavy tin can.
+
+    Free: order, x, y, z of both movable objects inside a 70 x 10 x 70 cm box. A static pile
+    of books with one leaning book makes a ramp down towards the target; the can lies on its
+    side so that it can roll.
+    """
+    target = shapes.bottle(
+        radius=0.03, height=0.20, neck_radius=0.015, neck_length=0.03, shoulder_length=0.03
+    )
+    tall = shapes.bottle(
+        radius=0.035, height=0.28, neck_radius=0.014, neck_length=0.06, shoulder_length=0.05
+    )
+    can = shapes.cylinder(radius=0.037, height=0.11)  # a 400 g food can; fits the Panda's hand
+    objects = [
+        *_book_ramp(),
         BuiltinObject(
             "tea_bottle",
             "target",
