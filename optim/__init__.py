@@ -5,7 +5,7 @@ imported only when used).
 
 from __future__ import annotations
 
-from optim.base import Optimizer
+from optim.base import OPTIMIZERS, Optimizer
 from optim.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from optim.cmaes import CMAES
 from optim.evaluate import evaluate, reset
@@ -17,12 +17,11 @@ from optim.ray_session import RayConnectionError, RayUnavailableError, init_ray,
 from optim.run import RunResult, run
 from optim.validation import ValidationResult, validate
 
-#: Optimizer classes by their ``name``.
-OPTIMIZERS: dict[str, type[Optimizer]] = {
-    EvolutionarySearch.name: EvolutionarySearch,
-    RandomSearch.name: RandomSearch,
-    CMAES.name: CMAES,
-}
+# Registered here rather than by a decorator in each module so that the order is this one (the
+# CLI lists the names in registry order; the imports above run in alphabetical order).
+OPTIMIZERS.register("evo", EvolutionarySearch)
+OPTIMIZERS.register("random", RandomSearch)
+OPTIMIZERS.register("cma", CMAES)
 
 
 def make_optimizer(
@@ -44,13 +43,12 @@ def make_optimizer(
     Raises:
         ValueError: For an unknown name (the message lists the valid ones) or bad arguments.
     """
-    try:
-        cls = OPTIMIZERS[name]
-    except KeyError:
+    # Not OPTIMIZERS.get: its message says "valid:", and the CLI and tests read "valid names:".
+    if name not in OPTIMIZERS:
         raise ValueError(
             f"unknown optimizer {name!r}; valid names: {', '.join(sorted(OPTIMIZERS))}"
-        ) from None
-    return cls(dim, popsize, seed=seed, key_indices=key_indices, **params)
+        )
+    return OPTIMIZERS.make(name, dim, popsize, seed=seed, key_indices=key_indices, **params)
 
 
 __all__ = [

@@ -6,6 +6,9 @@ rewards ``(popsize,)`` of exactly that population. Their whole state (including 
 generator) round-trips through ``state_dict()`` / ``load_state_dict()`` so a run can be
 checkpointed and resumed bit for bit.
 
+Optimizers are registered by name in :data:`OPTIMIZERS` (``optim/__init__.py`` registers the
+built-in ones); :func:`optim.make_optimizer` builds one by name.
+
 ``optim`` imports nothing of ``simify_gym``, ``real2sim`` or ``robot``.
 """
 
@@ -15,6 +18,8 @@ from abc import ABC, abstractmethod
 from typing import Any
 
 import numpy as np
+
+from simify_scene.registry import Registry
 
 
 class Optimizer(ABC):
@@ -28,6 +33,7 @@ class Optimizer(ABC):
             an order (one per object); optimizers that mutate orders swap or move them.
     """
 
+    #: The registry name, set by ``OPTIMIZERS.register`` (also the checkpoint's tag of the state).
     name: str = ""
 
     def __init__(self, dim: int, popsize: int, seed: int = 0, key_indices=None):
@@ -102,3 +108,7 @@ class Optimizer(ABC):
     def settings(self) -> dict[str, Any]:
         """The optimizer's hyper-parameters (for plan files and logs)."""
         return {"popsize": self.popsize, "seed": self.seed}
+
+
+#: Optimizer name -> :class:`Optimizer` subclass.
+OPTIMIZERS: Registry[type[Optimizer]] = Registry("optimizer")

@@ -89,8 +89,6 @@ class CMAES(Optimizer):
         ValueError: On invalid sizes or ``sigma0 <= 0``.
     """
 
-    name = "cma"
-
     def __init__(
         self,
         dim: int,

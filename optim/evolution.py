@@ -56,8 +56,6 @@ class EvolutionarySearch(Optimizer):
         ValueError: On invalid sizes or hyper-parameters.
     """
 
-    name = "evo"
-
     def __init__(
         self,
         dim: int,

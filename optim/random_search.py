@@ -23,8 +23,6 @@ class RandomSearch(Optimizer):
         key_indices: Accepted for a uniform interface; ignored (random keys are uniform too).
     """
 
-    name = "random"
-
     def __init__(self, dim: int, popsize: int, seed: int = 0, key_indices=None):
         super().__init__(dim, popsize, seed=seed, key_indices=key_indices)
         self._population: np.ndarray | None = None

@@ -120,6 +120,35 @@ class WorkerStartError(RuntimeError):
     """A Ray worker could not build its env (or did not start in time)."""
 
 
+@dataclass
+class _Batch:
+    """One :meth:`RayEvaluator.evaluate` call in flight: its chunks and the workers on them.
+
+    Attributes:
+        actions: ``(n, dim)`` the batch.
+        bounds: ``(lo, hi)`` rows of each chunk.
+        base: Rollout index of row 0 in the seed's noise stream.
+        rewards: ``(n,)`` filled in as chunks finish.
+        queue: Chunks waiting for a worker, next first.
+        tries: Per chunk, the workers it has lost.
+        idle: Workers alive without a chunk, first to be given one first.
+        done_rollouts: Per worker, rollouts finished in this batch.
+        busy_seconds: Per worker, seconds spent on its finished chunks.
+        running: Ray reference of each running chunk -> ``(worker, chunk)``.
+    """
+
+    actions: np.ndarray
+    bounds: list[tuple[int, int]]
+    base: int
+    rewards: np.ndarray
+    queue: deque[int]
+    tries: list[int]
+    idle: list[int]
+    done_rollouts: list[int]
+    busy_seconds: list[float]
+    running: dict[Any, tuple[int, int]] = field(default_factory=dict)
+
+
 class RayEvaluator(Evaluator):
     """Evaluate batches of actions on ``num_workers`` Ray actors (see the module docstring).
 
@@ -247,53 +276,69 @@ class RayEvaluator(Evaluator):
             raise ValueError(f"actions must have shape (n, {self.dim}), got {actions.shape}")
         n, size = actions.shape[0], self.num_envs
         bounds = [(lo, min(lo + size, n)) for lo in range(0, n, size)]
-        base = self._next
+        batch = _Batch(
+            actions=actions,
+            bounds=bounds,
+            base=self._next,
+            rewards=np.empty(n, dtype=np.float64),
+            queue=deque(range(len(bounds))),
+            tries=[0] * len(bounds),
+            idle=[w for w in range(self.num_workers) if self.alive[w]],
+            done_rollouts=[0] * self.num_workers,
+            busy_seconds=[0.0] * self.num_workers,
+        )
         self._next += len(bounds) * size  # as one env of num_envs copies, padding included
-        rewards = np.empty(n, dtype=np.float64)
-        queue = deque(range(len(bounds)))
-        tries = [0] * len(bounds)
-        running: dict[Any, tuple[int, int]] = {}
-        idle = [w for w in range(self.num_workers) if self.alive[w]]
-        done_rollouts = [0] * self.num_workers
-        busy_seconds = [0.0] * self.num_workers
-        ray = self._ray
-        while queue or running:
-            while queue and idle:
-                w, c = idle.pop(0), queue.popleft()
-                lo, hi = bounds[c]
-                ref = self._actors[w].run.remote(self._seed, base + lo, actions[lo:hi])
-                running[ref] = (w, c)
-            if not running and not self._pings:
+        while batch.queue or batch.running:
+            self._dispatch(batch)
+            if not batch.running and not self._pings:
                 raise RuntimeError(
                     f"every Ray worker has died ({self.failures} chunks lost their worker);"
                     " the batch cannot complete"
                 )
-            ready, _ = ray.wait([*running, *self._pings], num_returns=1)
+            ready, _ = self._ray.wait([*batch.running, *self._pings], num_returns=1)
             ref = ready[0]
             if ref in self._pings:
-                idle.extend(self._rejoin(ref))
-                continue
-            w, c = running.pop(ref)
-            lo, hi = bounds[c]
-            try:
-                part, seconds = ray.get(ref)
-            except ray.exceptions.RayActorError as exc:
-                self._lost(w, c, tries, exc)
-                queue.appendleft(c)
-                continue
-            except ray.exceptions.RayError as exc:
-                raise RuntimeError(
-                    f"Ray worker {w} failed on rows {lo}:{hi} of the batch:\n{exc}"
-                ) from exc
-            rewards[lo:hi] = part
-            done_rollouts[w] += hi - lo
-            busy_seconds[w] += seconds
-            idle.append(w)
+                batch.idle.extend(self._rejoin(ref))
+            else:
+                self._collect(batch, ref)
         for w in range(self.num_workers):
-            if busy_seconds[w] > 0:
-                self.rollouts_per_s[w] = done_rollouts[w] / busy_seconds[w]
-        self.last_busy_seconds = busy_seconds
-        return rewards
+            if batch.busy_seconds[w] > 0:
+                self.rollouts_per_s[w] = batch.done_rollouts[w] / batch.busy_seconds[w]
+        self.last_busy_seconds = batch.busy_seconds
+        return batch.rewards
+
+    def _dispatch(self, batch: _Batch) -> None:
+        """Hand the next queued chunks to the idle workers, first idle worker first."""
+        while batch.queue and batch.idle:
+            w, c = batch.idle.pop(0), batch.queue.popleft()
+            lo, hi = batch.bounds[c]
+            ref = self._actors[w].run.remote(self._seed, batch.base + lo, batch.actions[lo:hi])
+            batch.running[ref] = (w, c)
+
+    def _collect(self, batch: _Batch, ref: Any) -> None:
+        """Take the result of a finished chunk: its rewards, or (its worker died) back into
+        the queue, at its front.
+
+        Raises:
+            RuntimeError: The worker's env raised, or the chunk lost too many workers.
+        """
+        ray = self._ray
+        w, c = batch.running.pop(ref)
+        lo, hi = batch.bounds[c]
+        try:
+            part, seconds = ray.get(ref)
+        except ray.exceptions.RayActorError as exc:
+            self._lost(w, c, batch.tries, exc)
+            batch.queue.appendleft(c)
+            return
+        except ray.exceptions.RayError as exc:
+            raise RuntimeError(
+                f"Ray worker {w} failed on rows {lo}:{hi} of the batch:\n{exc}"
+            ) from exc
+        batch.rewards[lo:hi] = part
+        batch.done_rollouts[w] += hi - lo
+        batch.busy_seconds[w] += seconds
+        batch.idle.append(w)
 
     def _lost(self, worker: int, chunk: int, tries: list[int], exc: Exception) -> None:
         """A chunk's worker died: count it, watch the worker come back, or give up."""

@@ -27,7 +27,7 @@ import io
 import json
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -86,6 +86,83 @@ class RunResult:
     history: list[dict[str, Any]] = field(default_factory=list)
     seconds: float = 0.0
     rollouts: int = 0
+
+
+@dataclass(frozen=True)
+class _Settings:
+    """What a run was asked for, checked: its fixed inputs (evosax's "params"), and the
+    ``settings`` of its checkpoint (:meth:`to_dict`, in field order).
+    """
+
+    optimizer: str
+    optimizer_settings: dict[str, Any]
+    dim: int
+    popsize: int
+    seed: int
+    generations: int
+    validation_candidates: int
+    validation_repeats: int
+    validation_rounds: int
+    validate_results: bool
+    action_encoding: dict[str, Any] | None
+
+    def to_dict(self) -> dict[str, Any]:
+        """The settings as the checkpoint holds them (a plain dict, no copies)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass
+class _State:
+    """The run between generations, kept explicit (evosax style): what the checkpoint holds
+    next to the optimizer's own state.
+
+    Attributes:
+        history: One row per generation done (keys :data:`HISTORY_FIELDS`).
+        pool_x: ``(<= validation_candidates, dim)`` the final candidates so far, best first.
+        pool_r: Their single-rollout rewards (NaN as ``-inf``).
+        best_so_far: Best single rollout of all generations done (``-inf`` before the first).
+        resumed_from: Generations done when this call resumed; ``None`` for a fresh run.
+    """
+
+    history: list[dict[str, Any]]
+    pool_x: np.ndarray
+    pool_r: np.ndarray
+    best_so_far: float = -math.inf
+    resumed_from: int | None = None
+
+    @property
+    def seconds(self) -> float:
+        """Wall time of all generations done, earlier sessions' included."""
+        return float(sum(r["seconds"] for r in self.history))
+
+    @property
+    def rollouts(self) -> int:
+        """Rollouts of all generations done."""
+        return int(sum(r["rollouts"] for r in self.history))
+
+
+@dataclass
+class _Choice:
+    """Outcome of the validation stage (:func:`_choose`).
+
+    Attributes:
+        action: ``(dim,)`` the chosen action.
+        reward: Its validated mean, or its single-rollout reward without validation.
+        std: Standard deviation of its validation rewards (NaN without validation).
+        validation: The :class:`~optim.validation.ValidationResult`, or ``None``.
+        seconds: Wall time of the stage.
+    """
+
+    action: np.ndarray
+    reward: float
+    std: float
+    validation: ValidationResult | None
+    seconds: float
+
+    @property
+    def rollouts(self) -> int:
+        """Rollouts of the validation (0 without)."""
+        return 0 if self.validation is None else self.validation.rollouts
 
 
 def generation_seed(seed: int, generation: int) -> int:
@@ -151,6 +228,49 @@ def run(
         CheckpointError: On resume, if the checkpoint is missing, corrupt or incomplete; the
             file is left as it is.
     """
+    generations, validation_candidates = _checked_counts(
+        generations, validation_candidates, validation_repeats, validation_rounds, validate_results
+    )
+    seed = int(seed)
+    evaluator = as_evaluator(env)
+    dim = evaluator.dim
+    if optimizer.dim != dim:
+        raise ValueError(f"optimizer has dim {optimizer.dim} but the env's actions have {dim}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    settings = _Settings(
+        optimizer=optimizer.name or type(optimizer).__name__,
+        optimizer_settings=optimizer.settings(),
+        dim=dim,
+        popsize=optimizer.popsize,
+        seed=seed,
+        generations=generations,
+        validation_candidates=validation_candidates,
+        validation_repeats=int(validation_repeats),
+        validation_rounds=int(validation_rounds),
+        validate_results=bool(validate_results),
+        action_encoding=action_encoding,
+    )
+    state = _start(out / CHECKPOINT_NAME, optimizer, settings, resume)
+    _search(evaluator, optimizer, settings, state, out, progress)
+    choice = _choose(evaluator, settings, state)
+    return _finish(out, evaluator, optimizer, settings, state, choice)
+
+
+# --------------------------------------------------------------------------- stages of run
+def _checked_counts(
+    generations: Any,
+    validation_candidates: Any,
+    validation_repeats: Any,
+    validation_rounds: Any,
+    validate_results: bool,
+) -> tuple[int, int]:
+    """``generations`` and ``validation_candidates`` as ints, after checking the counts (the
+    validation's only when it runs), before anything is created or rolled out.
+
+    Raises:
+        ValueError: A count that is not a positive integer.
+    """
     if int(generations) != generations or generations <= 0:
         raise ValueError(f"generations must be a positive integer, got {generations!r}")
     if int(validation_candidates) != validation_candidates or validation_candidates < 1:
@@ -165,76 +285,51 @@ def run(
         )
     if validate_results and (int(validation_rounds) != validation_rounds or validation_rounds < 1):
         raise ValueError(f"validation_rounds must be a positive integer, got {validation_rounds!r}")
-    generations = int(generations)
-    validation_candidates = int(validation_candidates)
-    seed = int(seed)
-    evaluator = as_evaluator(env)
-    dim = evaluator.dim
-    if optimizer.dim != dim:
-        raise ValueError(f"optimizer has dim {optimizer.dim} but the env's actions have {dim}")
+    return int(generations), int(validation_candidates)
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    ckpt_path = out / CHECKPOINT_NAME
-    name = optimizer.name or type(optimizer).__name__
-    settings = {
-        "optimizer": name,
-        "optimizer_settings": optimizer.settings(),
-        "dim": dim,
-        "popsize": optimizer.popsize,
-        "seed": seed,
-        "generations": generations,
-        "validation_candidates": validation_candidates,
-        "validation_repeats": int(validation_repeats),
-        "validation_rounds": int(validation_rounds),
-        "validate_results": bool(validate_results),
-        "action_encoding": action_encoding,
-    }
 
+def _start(path: Path, optimizer: Optimizer, settings: _Settings, resume: bool) -> _State:
+    """A fresh run's empty state, or (``resume``) the checkpoint's, with the optimizer restored
+    and the pool cut to ``validation_candidates`` (a resume may ask for fewer).
+
+    Raises:
+        CheckpointError, ValueError: See :func:`_restore`.
+    """
     history: list[dict[str, Any]] = []
-    pool_x = np.empty((0, dim))
+    pool_x = np.empty((0, settings.dim))
     pool_r = np.empty(0)
     resumed_from = None
     if resume:
-        history, pool_x, pool_r = _restore(ckpt_path, optimizer, settings)
-        pool_x, pool_r = pool_x[:validation_candidates], pool_r[:validation_candidates]
+        history, pool_x, pool_r = _restore(path, optimizer, settings.to_dict())
+        k = settings.validation_candidates
+        pool_x, pool_r = pool_x[:k], pool_r[:k]
         resumed_from = len(history)
-
-    done = len(history)
     best_so_far = max((r["best_reward"] for r in history), default=-math.inf)
+    return _State(history, pool_x, pool_r, best_so_far, resumed_from)
+
+
+def _search(
+    evaluator: Evaluator,
+    optimizer: Optimizer,
+    settings: _Settings,
+    state: _State,
+    out: Path,
+    progress: bool,
+) -> None:
+    """Run the generations still missing, each checkpointed, under a tqdm progress bar."""
+    done = len(state.history)
     bar = tqdm(
-        total=max(generations, done),
+        total=max(settings.generations, done),
         initial=done,
-        desc=str(name),
+        desc=str(settings.optimizer),
         unit="gen",
         disable=not progress,
         dynamic_ncols=True,
     )
     try:
-        for g in range(done, generations):
-            start = time.perf_counter()
-            evaluator.reset(generation_seed(seed, g))
-            population = np.asarray(optimizer.ask(), dtype=np.float64)
-            rewards = evaluator.evaluate(population)
-            optimizer.tell(population, rewards)
-            seconds = time.perf_counter() - start
-
-            pool_x, pool_r = _update_pool(
-                pool_x, pool_r, population, rewards, validation_candidates
-            )
-            row = _history_row(g + 1, rewards, best_so_far, seconds)
-            best_so_far = row["best_reward"]
-            history.append(row)
-            state = {
-                "optimizer": optimizer.state_dict(),
-                "history": history,
-                "pool_x": pool_x,
-                "pool_r": pool_r,
-                "settings": settings,
-                "generation": g + 1,
-            }
-            save_checkpoint(ckpt_path, state)
-            _write_history(out / HISTORY_NAME, history)
+        for g in range(done, settings.generations):
+            row = _generation(evaluator, optimizer, settings, state, g)
+            _save(out, optimizer, settings, state)
             bar.update(1)
             bar.set_postfix(
                 best=f"{row['best_reward']:.4g}",
@@ -246,67 +341,130 @@ def run(
     finally:
         bar.close()
 
+
+def _generation(
+    evaluator: Evaluator, optimizer: Optimizer, settings: _Settings, state: _State, g: int
+) -> dict[str, Any]:
+    """One generation, 0-based ``g``: reset the env with :func:`generation_seed`, ask,
+    evaluate (one rollout per candidate), tell; then update ``state`` (pool, best so far,
+    history) and return the new history row.
+    """
+    start = time.perf_counter()
+    evaluator.reset(generation_seed(settings.seed, g))
+    population = np.asarray(optimizer.ask(), dtype=np.float64)
+    rewards = evaluator.evaluate(population)
+    optimizer.tell(population, rewards)
+    seconds = time.perf_counter() - start
+
+    state.pool_x, state.pool_r = _update_pool(
+        state.pool_x, state.pool_r, population, rewards, settings.validation_candidates
+    )
+    row = _history_row(g + 1, rewards, state.best_so_far, seconds)
+    state.best_so_far = row["best_reward"]
+    state.history.append(row)
+    return row
+
+
+def _save(out: Path, optimizer: Optimizer, settings: _Settings, state: _State) -> None:
+    """Write ``checkpoint.pkl`` and ``history.csv`` (both atomic) after a generation."""
+    checkpoint = {
+        "optimizer": optimizer.state_dict(),
+        "history": state.history,
+        "pool_x": state.pool_x,
+        "pool_r": state.pool_r,
+        "settings": settings.to_dict(),
+        "generation": len(state.history),
+    }
+    save_checkpoint(out / CHECKPOINT_NAME, checkpoint)
+    _write_history(out / HISTORY_NAME, state.history)
+
+
+def _choose(evaluator: Evaluator, settings: _Settings, state: _State) -> _Choice:
+    """The validation stage: re-evaluate the pool and keep the best mean (see
+    :func:`~optim.validation.validate`); without validation, the pool's best single rollout.
+    """
     start = time.perf_counter()
     validation = None
-    validation_rollouts = 0
-    if validate_results:
+    if settings.validate_results:
         validation = validate(
-            evaluator, pool_x, int(validation_repeats), seed, rounds=int(validation_rounds)
+            evaluator,
+            state.pool_x,
+            settings.validation_repeats,
+            settings.seed,
+            rounds=settings.validation_rounds,
         )
-        best_action = validation.action
-        best_reward, reward_std = validation.best_mean, validation.best_std
-        validation_rollouts = validation.rollouts
+        action = validation.action
+        reward, std = validation.best_mean, validation.best_std
     else:
-        best_action = pool_x[0].copy()
-        best_reward, reward_std = float(pool_r[0]), math.nan
-    validation_seconds = time.perf_counter() - start
+        action = state.pool_x[0].copy()
+        reward, std = float(state.pool_r[0]), math.nan
+    return _Choice(action, reward, std, validation, time.perf_counter() - start)
 
-    optimization_seconds = float(sum(r["seconds"] for r in history))
-    optimization_rollouts = int(sum(r["rollouts"] for r in history))
-    _plot(out / PLOT_NAME, history, best_reward if validation is not None else None)
-    summary = {
-        "optimizer": {"name": name, "settings": optimizer.settings()},
-        "dim": dim,
-        "generations": len(history),
-        "seed": seed,
-        "resumed_from_generation": resumed_from,
-        "evaluator": evaluator.describe(),
-        "best_action": [float(v) for v in best_action],
-        "expected_reward": {
-            "mean": best_reward,
-            "std": reward_std,
-            "validated": validation is not None,
-            "candidates": 0 if validation is None else int(validation.means.shape[0]),
-            "repeats": 0 if validation is None else validation.repeats,
-            "rounds": [] if validation is None else [list(r) for r in validation.rounds],
-        },
-        "best_single_reward": float(pool_r[0]),
-        "validation": None if validation is None else validation.to_dict(),
-        "timings": {
-            "optimization_seconds": optimization_seconds,
-            "validation_seconds": validation_seconds,
-            "total_seconds": optimization_seconds + validation_seconds,
-            "optimization_rollouts": optimization_rollouts,
-            "validation_rollouts": validation_rollouts,
-            "optimization_rollouts_per_s": (
-                optimization_rollouts / optimization_seconds if optimization_seconds > 0 else None
-            ),
-        },
-        "history_final": history[-1],
-    }
+
+def _finish(
+    out: Path,
+    evaluator: Evaluator,
+    optimizer: Optimizer,
+    settings: _Settings,
+    state: _State,
+    choice: _Choice,
+) -> RunResult:
+    """Write ``rewards.png`` and ``run.json``; the :class:`RunResult`."""
+    _plot(out / PLOT_NAME, state.history, choice.reward if choice.validation is not None else None)
+    summary = _summary(evaluator, optimizer, settings, state, choice)
     atomic_write_text(
         out / SUMMARY_NAME,
         json.dumps(to_jsonable(summary, nonfinite_as_none=True), indent=2) + "\n",
     )
     return RunResult(
-        best_action=np.asarray(best_action, dtype=np.float64).copy(),
-        best_reward=float(best_reward),
-        reward_std=float(reward_std),
-        validation=validation,
-        history=[dict(r) for r in history],
-        seconds=optimization_seconds + validation_seconds,
-        rollouts=optimization_rollouts + validation_rollouts,
+        best_action=np.asarray(choice.action, dtype=np.float64).copy(),
+        best_reward=float(choice.reward),
+        reward_std=float(choice.std),
+        validation=choice.validation,
+        history=[dict(r) for r in state.history],
+        seconds=state.seconds + choice.seconds,
+        rollouts=state.rollouts + choice.rollouts,
     )
+
+
+def _summary(
+    evaluator: Evaluator,
+    optimizer: Optimizer,
+    settings: _Settings,
+    state: _State,
+    choice: _Choice,
+) -> dict[str, Any]:
+    """The content of ``run.json`` (non-finite numbers still in; the writer makes them null)."""
+    validation = choice.validation
+    seconds, rollouts = state.seconds, state.rollouts
+    return {
+        "optimizer": {"name": settings.optimizer, "settings": optimizer.settings()},
+        "dim": settings.dim,
+        "generations": len(state.history),
+        "seed": settings.seed,
+        "resumed_from_generation": state.resumed_from,
+        "evaluator": evaluator.describe(),
+        "best_action": [float(v) for v in choice.action],
+        "expected_reward": {
+            "mean": choice.reward,
+            "std": choice.std,
+            "validated": validation is not None,
+            "candidates": 0 if validation is None else int(validation.means.shape[0]),
+            "repeats": 0 if validation is None else validation.repeats,
+            "rounds": [] if validation is None else [list(r) for r in validation.rounds],
+        },
+        "best_single_reward": float(state.pool_r[0]),
+        "validation": None if validation is None else validation.to_dict(),
+        "timings": {
+            "optimization_seconds": seconds,
+            "validation_seconds": choice.seconds,
+            "total_seconds": seconds + choice.seconds,
+            "optimization_rollouts": rollouts,
+            "validation_rollouts": choice.rollouts,
+            "optimization_rollouts_per_s": rollouts / seconds if seconds > 0 else None,
+        },
+        "history_final": state.history[-1],
+    }
 
 
 # --------------------------------------------------------------------------- helpers

@@ -180,19 +180,7 @@ def validate(
         raise ValueError(f"candidates must have shape (K >= 1, dim), got {candidates.shape}")
     k = candidates.shape[0]
     sizes = round_sizes(k, repeats, rounds)  # checks repeats and rounds
-    evaluator = as_evaluator(env)
-    rewards = [np.empty(0) for _ in range(k)]
-    alive = np.arange(k)
-    for i, (n, reps) in enumerate(sizes):
-        if i:
-            means, _ = _scored_stats(rewards)
-            ranked = np.argsort(-means[alive], kind="stable")
-            alive = alive[ranked[:n]]
-        evaluator.reset(validation_seed(seed, i))
-        flat = evaluator.evaluate(np.tile(candidates[alive], (reps, 1)))
-        block = flat.reshape(reps, alive.size).T
-        for row, j in zip(block, alive):
-            rewards[j] = np.concatenate([rewards[j], row])
+    rewards, alive = _rounds(as_evaluator(env), candidates, sizes, seed)
     means, stds = _scored_stats(rewards)
     # Among the last round's candidates only: one dropped after a lucky few rollouts may still
     # show a higher mean than the finalists' means over hundreds.
@@ -209,6 +197,27 @@ def validate(
         seed=int(seed),
         rounds=[(int(n), int(r)) for n, r in sizes],
     )
+
+
+def _rounds(
+    evaluator: Evaluator, candidates: np.ndarray, sizes: list[tuple[int, int]], seed: int
+) -> tuple[list[np.ndarray], np.ndarray]:
+    """Run the rounds of :func:`validate`: each candidate's rewards in rollout order, and the
+    rows of the last round's candidates.
+    """
+    rewards = [np.empty(0) for _ in range(candidates.shape[0])]
+    alive = np.arange(candidates.shape[0])
+    for i, (n, reps) in enumerate(sizes):
+        if i:
+            means, _ = _scored_stats(rewards)
+            ranked = np.argsort(-means[alive], kind="stable")
+            alive = alive[ranked[:n]]
+        evaluator.reset(validation_seed(seed, i))
+        flat = evaluator.evaluate(np.tile(candidates[alive], (reps, 1)))
+        block = flat.reshape(reps, alive.size).T
+        for row, j in zip(block, alive):
+            rewards[j] = np.concatenate([rewards[j], row])
+    return rewards, alive
 
 
 def _scored_stats(rewards: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:

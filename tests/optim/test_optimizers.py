@@ -51,7 +51,11 @@ def kendall_reward(keys: np.ndarray, target_rank: np.ndarray):
 
 # ---------------------------------------------------------------- registry / construction
 def test_registry_names_and_classes():
-    assert OPTIMIZERS == {"evo": EvolutionarySearch, "random": RandomSearch, "cma": CMAES}
+    assert dict(OPTIMIZERS.items()) == {
+        "evo": EvolutionarySearch,
+        "random": RandomSearch,
+        "cma": CMAES,
+    }
     for name, cls in OPTIMIZERS.items():
         assert cls.name == name
         assert issubclass(cls, Optimizer)
