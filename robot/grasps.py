@@ -141,6 +141,54 @@ def sample_grasps(
     if num_samples < 1 or num_approaches < 1 or friction <= 0 or max_opening <= 0:
         raise ValueError("num_samples, num_approaches, friction and max_opening must be > 0")
     rng = np.random.default_rng(seed)
+    cone = np.arctan(friction)
+    pairs = _antipodal_pairs(mesh, rng, num_samples, cone, (min_width, max_opening - clearance))
+    if pairs is None:
+        return []
+    up_vec = _unit(np.asarray(up, dtype=np.float64))
+    poses, pair = _hand_poses(pairs, up_vec, num_approaches)
+    # drawn after the contacts: the same seed gives the same contacts and the same cloud
+    cloud = _surface_cloud(mesh, rng)
+    clear, depth = _check_against_object(poses, pairs.widths[pair], cloud, max_opening)
+    terms = _quality_terms(mesh, center_of_mass, pairs, cone, poses, pair, depth, up_vec)
+    return _best_grasps(pairs, poses, pair, terms, clear, max_grasps)
+
+
+@dataclass(frozen=True)
+class _Pairs:
+    """Antipodal contact pairs, one row each: ``p`` sampled, ``q`` across the object from it.
+
+    Attributes:
+        p: ``(P, 3)`` the sampled contacts.
+        q: ``(P, 3)`` the far contacts (the ray's hits).
+        n_p: ``(P, 3)`` outward normals at ``p``.
+        n_q: ``(P, 3)`` outward normals at ``q``.
+        axis: ``(P, 3)`` unit contact axes, from ``p`` through the object to ``q``.
+        widths: ``(P,)`` distances ``p`` to ``q`` (m).
+        angle_far: ``(P,)`` angle between ``n_q`` and the axis (rad).
+    """
+
+    p: np.ndarray
+    q: np.ndarray
+    n_p: np.ndarray
+    n_q: np.ndarray
+    axis: np.ndarray
+    widths: np.ndarray
+    angle_far: np.ndarray
+
+
+def _antipodal_pairs(
+    mesh: trimesh.Trimesh,
+    rng: np.random.Generator,
+    num_samples: int,
+    cone: float,
+    width_range: tuple[float, float],
+) -> _Pairs | None:
+    """Contacts sampled on the surface, each paired with the far side along its inward normal.
+
+    Kept are the pairs whose width lies in ``width_range`` and whose far normal lies within
+    ``cone`` (rad) of the contact axis; None when no pair is kept.
+    """
     points, face_idx = trimesh.sample.sample_surface(mesh, num_samples, seed=rng)
     face_normals = np.asarray(mesh.face_normals)
     if mesh.is_watertight and mesh.volume < 0:  # inside-out winding: normals point inwards
@@ -148,46 +196,71 @@ def sample_grasps(
     normals = face_normals[face_idx]
     hits, hit_normals, widths = _cast_inwards(mesh, face_normals, points, normals)
     axis = -normals  # from the first contact through the object to the second
-    cone = np.arctan(friction)
     angle_far = np.arccos(np.clip(np.sum(hit_normals * axis, axis=1), -1.0, 1.0))
-    keep = (
-        np.isfinite(widths)
-        & (widths >= min_width)
-        & (widths <= max_opening - clearance)
-        & (angle_far <= cone)
-    )
+    min_width, max_width = width_range
+    keep = np.isfinite(widths) & (widths >= min_width) & (widths <= max_width) & (angle_far <= cone)
     if not np.any(keep):
-        return []
-    p, q, n_p, n_q = points[keep], hits[keep], normals[keep], hit_normals[keep]
-    axis, widths, angle_far = axis[keep], widths[keep], angle_far[keep]
+        return None
+    return _Pairs(
+        points[keep], hits[keep], normals[keep], hit_normals[keep], axis[keep], widths[keep],
+        angle_far[keep],
+    )  # fmt: skip
 
-    up_vec = _unit(np.asarray(up, dtype=np.float64))
-    frames = _hand_frames(axis, up_vec, num_approaches)  # (P, A, 3, 3)
+
+def _hand_poses(
+    pairs: _Pairs, up: np.ndarray, num_approaches: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """TCP poses ``(P*A, 4, 4)`` between each pair's contacts, and the pair of each pose."""
+    frames = _hand_frames(pairs.axis, up, num_approaches)  # (P, A, 3, 3)
     n_pairs, n_app = frames.shape[:2]
-    centers = (p + q) / 2.0
     poses = np.tile(np.eye(4), (n_pairs, n_app, 1, 1))
     poses[..., :3, :3] = frames
-    poses[..., :3, 3] = centers[:, None, :]
-    poses = poses.reshape(-1, 4, 4)
-    pair = np.repeat(np.arange(n_pairs), n_app)
+    poses[..., :3, 3] = _centers(pairs)[:, None, :]
+    return poses.reshape(-1, 4, 4), np.repeat(np.arange(n_pairs), n_app)
 
-    cloud = _surface_cloud(mesh, rng)
-    clear, depth = _check_against_object(poses, widths[pair], cloud, max_opening)
 
+def _centers(pairs: _Pairs) -> np.ndarray:
+    """The midpoints of the pairs' contacts, ``(P, 3)``."""
+    return (pairs.p + pairs.q) / 2.0
+
+
+def _quality_terms(
+    mesh: trimesh.Trimesh,
+    center_of_mass: Sequence[float] | None,
+    pairs: _Pairs,
+    cone: float,
+    poses: np.ndarray,
+    pair: np.ndarray,
+    depth: np.ndarray,
+    up: np.ndarray,
+) -> dict[str, np.ndarray]:
+    """The quality terms of every pose (see :func:`sample_grasps`), each ``(P*A,)``."""
     com = _center_of_mass(mesh, center_of_mass)
     size = max(float(np.linalg.norm(mesh.extents)) / 2.0, 1e-6)
-    offset = com - centers
+    axis = pairs.axis
+    offset = com - _centers(pairs)
     off_axis = offset - np.sum(offset * axis, axis=1, keepdims=True) * axis
     centring = np.clip(1.0 - np.linalg.norm(off_axis, axis=1) / size, 0.0, 1.0)
-    antipodal = 1.0 - angle_far / cone  # the near side is aligned by construction
-    cz = poses[:, :3, 2] @ up_vec
+    antipodal = 1.0 - pairs.angle_far / cone  # the near side is aligned by construction
+    cz = poses[:, :3, 2] @ up
     approach = 0.6 + 0.4 * np.maximum(0.0, -cz) - 0.6 * np.maximum(0.0, cz)
-    terms = {
+    return {
         "antipodal": antipodal[pair],
         "centring": centring[pair],
         "depth": depth,
         "approach": approach,
     }
+
+
+def _best_grasps(
+    pairs: _Pairs,
+    poses: np.ndarray,
+    pair: np.ndarray,
+    terms: dict[str, np.ndarray],
+    clear: np.ndarray,
+    max_grasps: int | None,
+) -> list[Grasp]:
+    """The clear poses as grasps, best first (ties in pose order), at most ``max_grasps``."""
     quality = sum(WEIGHTS[k] * v for k, v in terms.items())
     order = [i for i in np.lexsort((np.arange(len(quality)), -quality)) if clear[i]]
     if max_grasps is not None:
@@ -199,10 +272,10 @@ def sample_grasps(
         out.append(
             Grasp(
                 pose=poses[i],
-                width=float(widths[j]),
+                width=float(pairs.widths[j]),
                 quality=float(quality[i]),
-                contacts=np.stack([q[j], p[j]]),
-                normals=np.stack([n_q[j], n_p[j]]),
+                contacts=np.stack([pairs.q[j], pairs.p[j]]),
+                normals=np.stack([pairs.n_q[j], pairs.n_p[j]]),
                 scores={k: float(v[i]) for k, v in terms.items()},
             )
         )

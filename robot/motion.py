@@ -28,6 +28,7 @@ their public names.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -219,132 +220,208 @@ def plan_pick_and_place(
         with nothing attached, so reachability tests after it see the same world as before.
     """
     try:
-        return _pick_and_place(
-            planner, q_start, grasp_pose_world, place_pose_world, obstacles, lift, approach,
-            speed, held_object, held_points, object_name, guard_height, overshoot, descent_speed,
-            force_threshold, dt, ik_seeds, approach_force, via,
+        job = _PickPlace(
+            np.asarray(grasp_pose_world, dtype=float), np.asarray(place_pose_world, dtype=float),
+            np.asarray(q_start, dtype=float), obstacles, lift, approach, speed, held_object,
+            held_points, object_name, guard_height, overshoot, descent_speed, force_threshold,
+            dt, ik_seeds, approach_force, via,
         )  # fmt: skip
+        return _pick_and_place(planner, job)
     finally:
         planner.detach()
         planner.set_obstacles(obstacles)
 
 
-def _pick_and_place(
-    planner, q_start, grasp_pose_world, place_pose_world, obstacles, lift, approach, speed,
-    held_object, held_points, object_name, guard_height, overshoot, descent_speed,
-    force_threshold, dt, ik_seeds, approach_force, via,
-) -> ObjectMotion | PlanningFailure:  # fmt: skip
-    """:func:`plan_pick_and_place` without restoring the planner's world."""
-    grasp = np.asarray(grasp_pose_world, dtype=float)
-    place = np.asarray(place_pose_world, dtype=float)
-    q0 = np.asarray(q_start, dtype=float)
-    up = np.array([0.0, 0.0, 1.0])
-    pre_grasp = planner.offset_pose(grasp, [0.0, 0.0, -approach], local=True)
-    hover = planner.offset_pose(place, up * lift)
-    guard = planner.offset_pose(place, up * guard_height)
-    below = planner.offset_pose(place, -up * overshoot)
+@dataclass(frozen=True)
+class _PickPlace:
+    """The arguments of one :func:`plan_pick_and_place` (see there), poses as arrays."""
 
-    # reachability of every goal first: an unreachable goal fails before any path is planned
-    planner.detach()
-    planner.set_obstacles(obstacles)
-    configs = {}
-    for name, pose in (("approach", grasp), ("transfer", place)):
-        found = planner.ik_solutions(pose, q0, seeds=ik_seeds)
-        if isinstance(found, PlanningFailure):
-            return PlanningFailure(found.reason, name)
-        configs[name] = found[:GOAL_ALTERNATIVES]
-    # a place configuration the hand can retreat from after the release: checked before any
-    # path is planned (a retreat into a neighbour used to fail only after all the rest planned,
-    # 0.4-0.5 s per grasp)
-    outs = [_retreat_line(planner, p, approach) for p in configs["transfer"]]
-    exits = [p for p, out in zip(configs["transfer"], outs) if not isinstance(out, PlanningFailure)]
-    if not exits:
-        return PlanningFailure(f"no way out after the release: {outs[0].reason}", "retreat")
-    configs["transfer"] = exits
+    grasp: np.ndarray
+    place: np.ndarray
+    q0: np.ndarray
+    obstacles: Obstacles
+    lift: float
+    approach: float
+    speed: float
+    held_object: BoxObstacle | None
+    held_points: np.ndarray | None
+    object_name: str
+    guard_height: float
+    overshoot: float
+    descent_speed: float
+    force_threshold: float
+    dt: float
+    ik_seeds: Sequence[np.ndarray]
+    approach_force: float | None
+    via: np.ndarray | None
 
+
+def _pick_and_place(planner: Planner, job: _PickPlace) -> ObjectMotion | PlanningFailure:
+    """:func:`plan_pick_and_place` without restoring the planner's world.
+
+    The segments are planned in their order, each from where the previous one ends; the first
+    failure is returned.
+    """
+    configs = _goal_configs(planner, job)
+    if isinstance(configs, PlanningFailure):
+        return configs
     # a grasp configuration whose straight approach and lift exist: both lines start from it,
     # so a configuration near a singularity on the way in or up is never chosen
+    pre_grasp = planner.offset_pose(job.grasp, [0.0, 0.0, -job.approach], local=True)
     segs = ("approach", "lift")
-    lines = _lines_from(planner, configs["approach"], [pre_grasp, "lift"], lift, segs)
+    lines = _lines_from(planner, configs["approach"], [pre_grasp, "lift"], job.lift, segs)
     if isinstance(lines, PlanningFailure):
         return lines
     into_path, lift_path = lines[0][::-1], lines[1]
 
-    if held_points is not None:
-        cloud = (
-            held_points if obstacles.points is None else np.vstack([obstacles.points, held_points])
-        )
-        planner.set_obstacles(Obstacles(obstacles.boxes, cloud, obstacles.point_radius))
-    elif held_object is not None:
-        boxes = [*obstacles.boxes, held_object]
-        planner.set_obstacles(Obstacles(boxes, obstacles.points, obstacles.point_radius))
-    else:
-        planner.set_obstacles(obstacles)
-    segments: list[Segment] = []
-    to_pre = planner.plan_to_qpos(q0, into_path[0], via=via)
-    to_pre = _timed(planner, to_pre, "approach", speed, dt, False)
-    if isinstance(to_pre, PlanningFailure):
-        return to_pre
-    planner.set_obstacles(obstacles)
-    into = _timed(planner, into_path, "approach", speed, dt)
-    if isinstance(into, PlanningFailure):
-        return into
-    approach_segment = Segment("approach", concat([to_pre, into]))
-    if approach_force is not None:
-        approach_segment.guarded, approach_segment.force_threshold = True, float(approach_force)
-    segments.append(approach_segment)
-    q = into.qpos[-1]
-    segments.append(Segment("grasp", hold(q, GRIPPER_TIME, dt), gripper=0.0))
-
-    lifted = _timed(planner, lift_path, "lift", speed, dt)
+    segments = _approach_and_grasp(planner, job, into_path)
+    if isinstance(segments, PlanningFailure):
+        return segments
+    q_grasp = segments[-1].trajectory.qpos[-1]  # the grasp segment holds the grasp configuration
+    lifted = _timed(planner, lift_path, "lift", job.speed, job.dt)
     if isinstance(lifted, PlanningFailure):
         return lifted
     segments.append(Segment("lift", lifted))
-    q_grasp, q = q, lifted.qpos[-1]
 
-    carry = held_object is not None
-    if held_object is not None:
-        in_tcp = np.linalg.inv(pose_to_matrix(grasp)) @ pose_to_matrix(held_object.pose)
-        planner.attach_box(held_object.size, matrix_to_pose(in_tcp), q_grasp)
-    # hover configurations straight above place configurations: the way down exists
-    ups = [planner.plan_line(p, hover) for p in configs["transfer"]]
+    transfer = _transfer(planner, job, configs["transfer"], lifted.qpos[-1], q_grasp)
+    if isinstance(transfer, PlanningFailure):
+        return transfer
+    segments.append(Segment("transfer", transfer))
+
+    placing = _place(planner, job, transfer.qpos[-1])
+    if isinstance(placing, PlanningFailure):
+        return placing
+    segments.extend(placing)
+    planner.detach()
+
+    q = placing[-1].trajectory.qpos[-1]
+    back = plan_retreat(planner, q, job.approach, speed=job.speed, dt=job.dt)
+    if isinstance(back, PlanningFailure):
+        return back
+    segments.append(Segment("retreat", back))
+    return ObjectMotion(job.object_name, job.grasp, job.place, segments)
+
+
+def _goal_configs(
+    planner: Planner, job: _PickPlace
+) -> dict[str, list[np.ndarray]] | PlanningFailure:
+    """IK solutions of the grasp (``"approach"``) and place (``"transfer"``) poses.
+
+    Reachability of every goal comes first: an unreachable goal fails before any path is
+    planned. The place configurations kept are those the hand can retreat from after the
+    release.
+    """
+    planner.detach()
+    planner.set_obstacles(job.obstacles)
+    configs = {}
+    for name, pose in (("approach", job.grasp), ("transfer", job.place)):
+        found = planner.ik_solutions(pose, job.q0, seeds=job.ik_seeds)
+        if isinstance(found, PlanningFailure):
+            return PlanningFailure(found.reason, name)
+        configs[name] = found[:GOAL_ALTERNATIVES]
+    # checked before any path is planned (a retreat into a neighbour used to fail only after
+    # all the rest planned, 0.4-0.5 s per grasp)
+    outs = [_retreat_line(planner, p, job.approach) for p in configs["transfer"]]
+    exits = [p for p, out in zip(configs["transfer"], outs) if not isinstance(out, PlanningFailure)]
+    if not exits:
+        return PlanningFailure(f"no way out after the release: {outs[0].reason}", "retreat")
+    configs["transfer"] = exits
+    return configs
+
+
+def _approach_obstacles(job: _PickPlace) -> Obstacles:
+    """The world of the path to the pre-grasp: the obstacles and the object to be picked."""
+    obstacles = job.obstacles
+    if job.held_points is not None:
+        points = job.held_points
+        cloud = points if obstacles.points is None else np.vstack([obstacles.points, points])
+        return Obstacles(obstacles.boxes, cloud, obstacles.point_radius)
+    if job.held_object is not None:
+        boxes = [*obstacles.boxes, job.held_object]
+        return Obstacles(boxes, obstacles.points, obstacles.point_radius)
+    return obstacles
+
+
+def _approach_and_grasp(
+    planner: Planner, job: _PickPlace, into_path: np.ndarray
+) -> list[Segment] | PlanningFailure:
+    """The ``approach`` (to the pre-grasp, then the line in) and ``grasp`` segments."""
+    planner.set_obstacles(_approach_obstacles(job))
+    to_pre = planner.plan_to_qpos(job.q0, into_path[0], via=job.via)
+    to_pre = _timed(planner, to_pre, "approach", job.speed, job.dt, False)
+    if isinstance(to_pre, PlanningFailure):
+        return to_pre
+    # the line in ends touching the object: checked against the world without it
+    planner.set_obstacles(job.obstacles)
+    into = _timed(planner, into_path, "approach", job.speed, job.dt)
+    if isinstance(into, PlanningFailure):
+        return into
+    approach = Segment("approach", concat([to_pre, into]))
+    if job.approach_force is not None:
+        approach.guarded, approach.force_threshold = True, float(job.approach_force)
+    grasp = Segment("grasp", hold(into.qpos[-1], GRIPPER_TIME, job.dt), gripper=0.0)
+    return [approach, grasp]
+
+
+def _transfer(
+    planner: Planner,
+    job: _PickPlace,
+    places: list[np.ndarray],
+    q: np.ndarray,
+    q_grasp: np.ndarray,
+) -> TimedTrajectory | PlanningFailure:
+    """The ``transfer``: from ``q`` (lifted), carrying the held box, to a hover configuration.
+
+    Args:
+        planner: The robot.
+        job: The request.
+        places: Place configurations (the hovers are straight above them: the way down exists).
+        q: Where the lift ended.
+        q_grasp: The grasp configuration (the held box's links there are exempt).
+    """
+    held = job.held_object
+    if held is not None:
+        in_tcp = np.linalg.inv(pose_to_matrix(job.grasp)) @ pose_to_matrix(held.pose)
+        planner.attach_box(held.size, matrix_to_pose(in_tcp), q_grasp)
+    hover = planner.offset_pose(job.place, np.array([0.0, 0.0, 1.0]) * job.lift)
+    ups = [planner.plan_line(p, hover) for p in places]
     hovers = [path[-1] for path in ups if not isinstance(path, PlanningFailure)]
     if not hovers:
         reason = f"no straight way down to the place pose: {ups[0].reason}"
         return PlanningFailure(reason, "transfer")
-    to_hover = planner.plan_to_qpos(q, np.stack(hovers), attached=carry, via=via)
-    transfer = _timed(planner, to_hover, "transfer", speed, dt, carry)
-    if isinstance(transfer, PlanningFailure):
-        return transfer
-    segments.append(Segment("transfer", transfer))
-    q = transfer.qpos[-1]
+    carry = held is not None
+    to_hover = planner.plan_to_qpos(q, np.stack(hovers), attached=carry, via=job.via)
+    return _timed(planner, to_hover, "transfer", job.speed, job.dt, carry)
 
-    pre = _timed(planner, planner.plan_line(q, guard, attached=carry), "pre_place", speed, dt)
+
+def _place(planner: Planner, job: _PickPlace, q: np.ndarray) -> list[Segment] | PlanningFailure:
+    """The ``pre_place``, ``descent`` and ``release`` segments from the hover ``q``."""
+    up = np.array([0.0, 0.0, 1.0])
+    guard = planner.offset_pose(job.place, up * job.guard_height)
+    below = planner.offset_pose(job.place, -up * job.overshoot)
+    carry = job.held_object is not None
+    line = planner.plan_line(q, guard, attached=carry)
+    pre = _timed(planner, line, "pre_place", job.speed, job.dt)
     if isinstance(pre, PlanningFailure):
         return pre
     # guarded too: an object that slid in the hand during the transfer meets its support early
-    segments.append(Segment("pre_place", pre, guarded=True, force_threshold=force_threshold))
+    threshold = job.force_threshold
+    segments = [Segment("pre_place", pre, guarded=True, force_threshold=threshold)]
     q = pre.qpos[-1]
 
     # the held object touches its support at the place pose: check the arm alone, and only down
     # to the place pose; the overshoot below it is where the force guard stops the motion
-    down = planner.plan_line(q, place)
+    down = planner.plan_line(q, job.place)
     if not isinstance(down, PlanningFailure):
         rest = planner.plan_line(down[-1], below, check_collision=False)
         down = rest if isinstance(rest, PlanningFailure) else np.vstack([down, rest[1:]])
-    descent = _timed(planner, down, "descent", descent_speed, dt)
+    descent = _timed(planner, down, "descent", job.descent_speed, job.dt)
     if isinstance(descent, PlanningFailure):
         return descent
-    segments.append(Segment("descent", descent, guarded=True, force_threshold=force_threshold))
+    segments.append(Segment("descent", descent, guarded=True, force_threshold=threshold))
     q = descent.qpos[-1]
-    segments.append(Segment("release", hold(q, GRIPPER_TIME, dt), gripper=GRIPPER_OPEN))
-    planner.detach()
-
-    back = plan_retreat(planner, q, approach, speed=speed, dt=dt)
-    if isinstance(back, PlanningFailure):
-        return back
-    segments.append(Segment("retreat", back))
-    return ObjectMotion(object_name, grasp, place, segments)
+    segments.append(Segment("release", hold(q, GRIPPER_TIME, job.dt), gripper=GRIPPER_OPEN))
+    return segments
 
 
 def _lines_from(

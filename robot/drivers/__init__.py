@@ -1,12 +1,12 @@
-"""Drivers that execute timed trajectories: ``sim``, ``dry-run`` and ``franka``.
+"""Drivers that execute timed trajectories: ``sim``, ``dry-run`` and ``franka``, in :data:`DRIVERS`.
 
-Modules load lazily (the simulated arm imports ManiSkill, the real one pylibfranka), so
+:data:`DRIVERS` is a :class:`simify_scene.registry.Registry` of lazy entries: a driver's module
+loads on first use (the simulated arm imports ManiSkill, the real one pylibfranka), so
 ``make_driver("dry-run", path=...)`` costs nothing of the others.
 """
 
 from __future__ import annotations
 
-import importlib
 from typing import Any
 
 from robot.drivers.base import (
@@ -18,25 +18,22 @@ from robot.drivers.base import (
     panda_limits,
     resample,
 )
+from simify_scene.registry import Registry
 
-#: Driver names and where their classes live (``module:Class``).
-DRIVERS: dict[str, str] = {
-    "sim": "robot.drivers.sim:SimDriver",
-    "dry-run": "robot.drivers.dry_run:DryRunDriver",
-    "franka": "robot.drivers.franka:FrankaDriver",
-}
+#: Driver names and their classes, imported on first use.
+DRIVERS: Registry[type[Driver]] = Registry("driver")
+DRIVERS.register_lazy("sim", "robot.drivers.sim:SimDriver")
+DRIVERS.register_lazy("dry-run", "robot.drivers.dry_run:DryRunDriver")
+DRIVERS.register_lazy("franka", "robot.drivers.franka:FrankaDriver")
 
 
 def driver_class(name: str) -> type[Driver]:
-    """The class registered under ``name``.
+    """The class registered under ``name`` (its module is imported now).
 
     Raises:
         ValueError: Unknown name; the message lists the valid ones.
     """
-    if name not in DRIVERS:
-        raise ValueError(f"unknown driver {name!r}; choose one of {sorted(DRIVERS)}")
-    module, cls = DRIVERS[name].split(":")
-    return getattr(importlib.import_module(module), cls)
+    return DRIVERS.get(name)
 
 
 def make_driver(name: str, **kwargs: Any) -> Driver:
@@ -46,7 +43,7 @@ def make_driver(name: str, **kwargs: Any) -> Driver:
         ValueError: Unknown name (the message lists the valid ones).
         DriverUnavailable: The driver's optional dependency is missing (``franka``).
     """
-    return driver_class(name)(**kwargs)
+    return DRIVERS.make(name, **kwargs)
 
 
 __all__ = [

@@ -1,0 +1,193 @@
+"""The Panda's collision world over mplib 0.1.1: obstacles, a held box, collision checks.
+
+mplib 0.1.1 places an attached body with the base-frame link pose and checks it against the point
+cloud only. So the mplib robot stays at the origin, every obstacle is moved into the base frame,
+boxes are also sampled into the point cloud (within reach) so that a held object sees them, and
+:class:`CollisionWorld` checks a held box against the arm's own links itself.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from robot.obstacles import Obstacles, box_surface_points
+from robot.poses import compose
+from robot.trajectory import GRIPPER_OPEN, PANDA_DOF
+from simify_scene.geometry import matrix_to_pose, pose_to_matrix
+
+#: Point-cloud points closer than this to the base's vertical axis, below 5 cm, are ignored.
+BASE_RADIUS = 0.2
+#: Largest joint step between the configurations checked along a path edge (rad).
+EDGE_RESOLUTION = 0.01
+#: Links that hold an attached object: never checked against it.
+HELD_BY = ("panda_hand", "panda_leftfinger", "panda_rightfinger")
+
+
+class CollisionWorld:
+    """The arm, fixed at its base pose, among obstacles: what collides where.
+
+    It owns the mplib planner's planning world and the robot model's configuration; the IK
+    (:mod:`robot.ik`) and path (:mod:`robot.paths`) parts check their configurations here.
+
+    Args:
+        mp: The ``mplib.Planner`` of the arm.
+        base_pose: ``(7,)`` robot base pose in the world.
+
+    Attributes:
+        mp: The ``mplib.Planner``.
+        pin: Its pinocchio model (kinematics of the base-frame robot).
+        ee: The planned link's index in ``pin``.
+        gripper_width: Finger opening the fingers' joints are set to (m).
+        base_matrix: ``(4, 4)`` the base pose; ``base_inverse`` is its inverse.
+    """
+
+    def __init__(self, mp, base_pose) -> None:
+        self.mp = mp
+        self._world = mp.planning_world
+        self.pin = mp.pinocchio_model
+        self.ee = mp.move_group_link_id
+        self.gripper_width = GRIPPER_OPEN
+        self._boxes: list[str] = []
+        self._has_points = False
+        self._attached = False
+        self._held: tuple | None = None
+        fcl_model = mp.robot.get_fcl_model()
+        self._link_names = list(fcl_model.get_collision_link_names())
+        self._link_objects = list(fcl_model.get_collision_objects())
+        self.base_pose = np.asarray(base_pose, dtype=float)
+        self.base_matrix = pose_to_matrix(self.base_pose)
+        self.base_inverse = np.linalg.inv(self.base_matrix)
+
+    def full(self, q) -> np.ndarray:
+        """The model's configuration: the arm's 7 joints of ``q``, then the fingers' two."""
+        q = np.asarray(q, dtype=float)[:PANDA_DOF]
+        return np.concatenate([q, [self.gripper_width / 2] * 2])
+
+    def prepare(self, q, *, attached: bool) -> None:
+        """Set the checks' flags (the held box or not) and put the robot model at ``q``."""
+        self.set_flags(attached)
+        self.mp.robot.set_qpos(self.full(q), True)
+
+    # -- obstacles --------------------------------------------------------------------------
+    def set_obstacles(self, obstacles: Obstacles, *, reach: float = 1.1) -> None:
+        """Replace the world's obstacles.
+
+        Args:
+            obstacles: Boxes and points, world frame.
+            reach: Box surfaces are sampled into the point cloud within this distance of the base.
+        """
+        for name in self._boxes:
+            self._world.remove_normal_object(name)
+        self._boxes = []
+        res = float(obstacles.point_radius)
+        clouds = [self._add_box(box, res, reach) for box in obstacles.boxes]
+        if obstacles.points is not None and len(obstacles.points):
+            pts = np.asarray(obstacles.points, dtype=float).reshape(-1, 3)
+            clouds.append(pts @ self.base_inverse[:3, :3].T + self.base_inverse[:3, 3])
+        cloud = np.concatenate(clouds) if clouds else np.zeros((0, 3))
+        # what lies under the base (the table it stands on) is no obstacle
+        under = (np.linalg.norm(cloud[:, :2], axis=1) < BASE_RADIUS) & (cloud[:, 2] < 0.05)
+        cloud = cloud[~under]
+        self._has_points = len(cloud) > 0
+        if self._has_points:
+            self._world.update_point_cloud(cloud, res)
+
+    def _add_box(self, box, res: float, reach: float) -> np.ndarray:
+        """Add one box obstacle to the world; its surface points within ``reach``, base frame."""
+        from mplib.pymp.collision_detection import fcl
+
+        p = matrix_to_pose(self.base_inverse @ pose_to_matrix(box.pose))
+        size = np.asarray(box.size, dtype=float) + 2 * box.margin
+        obj = fcl.CollisionObject(fcl.Box(*size), p[:3], p[3:])
+        self._world.set_normal_object(box.name, obj)
+        self._boxes.append(box.name)
+        # voxels spill up to one resolution past their points: sample a box shrunk by that
+        inner = np.maximum(size - res, 1e-3)
+        pts = box_surface_points(inner, p, max(2 * res, 0.02))
+        return pts[np.linalg.norm(pts, axis=1) < reach]
+
+    def attach_box(self, size, pose_in_ee, q=None) -> None:
+        """Attach a box (a held object) to the end-effector link.
+
+        mplib checks an attached box against the point cloud only; the world also checks it
+        against the arm's own links (all but the hand and fingers that hold it, and any link
+        the box already overlaps at ``q``, the configuration it is grasped in).
+
+        Args:
+            size: ``(3,)`` full extents (m).
+            pose_in_ee: ``(7,)`` the box centre's pose in the end-effector frame.
+            q: ``(7,)`` the grasp configuration, or None.
+        """
+        from mplib.pymp.collision_detection import fcl
+
+        self._world.update_attached_box(np.asarray(size, float), self.ee, np.asarray(pose_in_ee))
+        box = fcl.CollisionObject(fcl.Box(*np.asarray(size, float)), np.zeros(3), [1, 0, 0, 0])
+        self._held = (box, np.asarray(pose_in_ee, dtype=float), set(HELD_BY))
+        if q is not None:
+            self._held[2].update(self.held_hits(q))
+
+    def detach(self) -> None:
+        """Drop the attached box."""
+        self._world.remove_attach()
+        self._held = None
+
+    # -- checks -----------------------------------------------------------------------------
+    def set_flags(self, attached: bool) -> None:
+        """Check against the point cloud when there is one; check the held box if ``attached``."""
+        self._world.set_use_point_cloud(self._has_points)
+        self._world.set_use_attach(attached)
+        self._attached = attached
+
+    def held_hits(self, q: np.ndarray) -> list[str]:
+        """The arm's links (not exempt) that the held box overlaps at ``q``."""
+        from mplib.pymp.collision_detection import fcl
+
+        if self._held is None:
+            return []
+        box, in_ee, exempt = self._held
+        self._world.set_qpos_all(np.asarray(q[:PANDA_DOF], dtype=float))
+        self.pin.compute_forward_kinematics(self.full(q))
+        box.set_transformation(compose(self.pin.get_link_pose(self.ee), in_ee))
+        request = fcl.CollisionRequest()
+        return [
+            name
+            for name, link in zip(self._link_names, self._link_objects)
+            if name not in exempt and fcl.collide(box, link, request).is_collision()
+        ]
+
+    def collisions(self, qpos, *, attached: bool = False) -> list[str]:
+        """Colliding pairs ``"a-b"`` at ``qpos`` (self and environment); empty when free."""
+        self.prepare(qpos, attached=attached)
+        self._world.set_qpos_all(self.full(qpos)[:PANDA_DOF])  # also moves the attached box
+        res = self._world.collide_full()
+        pairs = {f"{c.link_name1}-{c.link_name2}" for c in res}
+        if attached:
+            pairs |= {f"{link}-held_object" for link in self.held_hits(self.full(qpos))}
+        return sorted(pairs)
+
+    def collides(self, q: np.ndarray) -> bool:
+        """Whether ``q`` collides, with the flags the last :meth:`set_flags` set (a fast test)."""
+        self._world.set_qpos_all(np.asarray(q[:PANDA_DOF], dtype=float))
+        if self._world.collide():
+            return True
+        return bool(self._attached and self._held is not None and self.held_hits(q))
+
+    def first_collision(self, path, *, attached: bool = False) -> str | None:
+        """The first collision along a path's straight joint-space edges, None when free.
+
+        Args:
+            path: ``(N, 7)`` waypoints.
+            attached: Include the attached box.
+
+        Returns:
+            The colliding pairs at the first colliding configuration, or None.
+        """
+        path = np.asarray(path, dtype=float)
+        self.prepare(path[0], attached=attached)
+        for a, b in zip(path[:-1], path[1:]):
+            n = max(1, int(np.ceil(np.max(np.abs(b - a)) / EDGE_RESOLUTION)))
+            for k in range(n + 1):
+                q = a + (b - a) * k / n
+                if self.collides(q):
+                    return ", ".join(self.collisions(q, attached=attached))
+        return None
