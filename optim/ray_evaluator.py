@@ -215,6 +215,8 @@ class RayEvaluator(Evaluator):
         self.failures = 0  # chunks that lost their worker
         self.rejoins = 0  # workers back in the pool after losing a chunk
         self._pings: dict[Any, int] = {}  # info() calls of restarting workers
+        self._restart_deadline = [math.inf] * self.num_workers  # monotonic s, while restarting
+        self.start_timeout = float(start_timeout)
         self._seed: int | None = None
         self._next = 0
         try:
@@ -352,6 +354,7 @@ class RayEvaluator(Evaluator):
                 f" worker {worker}: {exc}"
             ) from exc
         # Queued until Ray has restarted the actor; fails if it will not be restarted.
+        self._restart_deadline[worker] = time.monotonic() + self.start_timeout
         self._pings[self._actors[worker].info.remote()] = worker
 
     def _rejoin(self, ref: Any) -> list[int]:
@@ -359,6 +362,16 @@ class RayEvaluator(Evaluator):
         worker = self._pings.pop(ref)
         try:
             self.infos[worker] = self._ray.get(ref)
+        except self._ray.exceptions.ActorUnavailableError as exc:
+            # With max_task_retries=0 Ray fails a call that reaches an actor while it restarts
+            # ("temporarily unavailable") instead of queueing it: ask again, after a pause so
+            # that a restart of a few seconds costs a few calls, until the start timeout.
+            if time.monotonic() < self._restart_deadline[worker]:
+                time.sleep(0.2)
+                self._pings[self._actors[worker].info.remote()] = worker
+                return []
+            log.warning("Ray worker %d did not restart in time (%s)", worker, exc)
+            return []
         except self._ray.exceptions.RayError as exc:
             log.warning("Ray worker %d is gone for good (%s)", worker, exc)
             return []
