@@ -4,7 +4,8 @@ Sub-commands: ``optimize ENV_ID`` (search an arrangement, write a plan and pictu
 ``evaluate PLAN`` (score a plan over noisy rollouts), ``envs`` (list the env ids),
 ``check-scene DIR`` (validate a scene directory and build it once), ``random ENV_ID``
 (score random arrangements: the paper's MeshGen-Rand baseline), ``real2sim INPUT --out DIR``
-(an RGB-D capture to a scene directory) and ``execute PLAN`` (carry a plan out with the Panda).
+(an RGB-D capture to a scene directory), ``execute PLAN`` (carry a plan out with the Panda) and
+``run CAPTURE --out DIR`` (all of them, one after the other).
 """
 
 from __future__ import annotations
@@ -12,10 +13,10 @@ from __future__ import annotations
 import argparse
 import sys
 
-from simify.commands import evaluate, execute, optimize, real2sim, scenes
+from simify.commands import evaluate, execute, optimize, real2sim, run, scenes
 
 #: The modules that add sub-commands, in the order ``simify --help`` lists them.
-COMMAND_MODULES = (scenes, optimize, evaluate, real2sim, execute)
+COMMAND_MODULES = (scenes, optimize, evaluate, real2sim, execute, run)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -102,6 +102,24 @@ SEARCH_CONFIGS.register(
 )
 
 
-def search_config(env_id: str) -> SearchConfig:
-    """The search config of ``env_id`` (the defaults for an id without its own)."""
+#: The built-in env id of each task: a scene directory (``Simify-Scene``) whose task is one of
+#: these is searched with that env's config. A real2sim stacking scene is a tower like the
+#: built-in one, and its heights depend on the order just the same.
+TASK_ENV_IDS = {
+    "stacking": "Simify-Stacking",
+    "cantilever": "Simify-Cantilever",
+    "dominoes": "Simify-Dominoes",
+}
+
+
+def search_config(env_id: str, task: str | None = None) -> SearchConfig:
+    """The search config of ``env_id``; for ``Simify-Scene``, that of the scene's ``task``.
+
+    Args:
+        env_id: The env id searched.
+        task: The scene's task name (``Simify-Scene`` only); None or an unknown task gets the
+            defaults.
+    """
+    if env_id == "Simify-Scene" and task in TASK_ENV_IDS:
+        env_id = TASK_ENV_IDS[task]
     return SEARCH_CONFIGS.get(env_id) if env_id in SEARCH_CONFIGS else SearchConfig()

@@ -42,7 +42,8 @@ def add_parser(sub) -> None:
     opt = sub.add_parser("optimize", help="search the best arrangement and write a plan")
     opt.add_argument("env_id")
     opt.add_argument("--scene", default=None, help="scene directory (Simify-Scene only)")
-    # Left out, these come from the env id's search config (simify.search_configs).
+    # Left out, these come from the env id's search config (simify.search_configs); a scene
+    # directory's from its task's.
     opt.add_argument(
         "--num-envs", type=int, default=None, help=f"population size ({_defaults('num_envs')})"
     )
@@ -179,6 +180,20 @@ def _ray_session(args):
         yield
 
 
+def _scene_task(args) -> str | None:
+    """The task of ``--scene`` (for its search config); None where it cannot be read yet (the
+    env's build names what is wrong with it).
+    """
+    from simify_scene import SceneError, load_scene
+
+    if args.env_id != "Simify-Scene" or args.scene is None:
+        return None
+    try:
+        return load_scene(args.scene).task.name
+    except SceneError:
+        return None
+
+
 def cmd_optimize(args) -> int:
     """Run the search, validate, and write plan.json, history, plots and a picture."""
     import optim
@@ -186,7 +201,7 @@ def cmd_optimize(args) -> int:
     from optim.ray_session import RayConnectionError, RayUnavailableError
     from simify.search_configs import search_config
 
-    config = search_config(args.env_id)
+    config = search_config(args.env_id, _scene_task(args))
     for key in (
         "num_envs",
         "generations",

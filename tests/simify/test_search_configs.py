@@ -37,4 +37,11 @@ def test_only_registered_ids_have_configs_and_each_says_why():
             if f.name != "why" and getattr(config, f.name) != getattr(defaults, f.name)
         ]
         assert not changed or config.why, f"{env_id} changes {changed} without saying why"
-    assert search_config("Simify-Scene") == defaults  # a user's scene gets the defaults
+    assert search_config("Simify-Scene") == defaults  # a scene of no known task: the defaults
+    assert search_config("Simify-Scene", "juggling") == defaults
+
+
+@pytest.mark.parametrize("task", ["stacking", "cantilever", "dominoes"])
+def test_a_scene_directory_is_searched_with_its_tasks_config(task):
+    builtin = search_config(f"Simify-{task.capitalize()}")
+    assert search_config("Simify-Scene", task) == builtin

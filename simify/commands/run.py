@@ -1,0 +1,70 @@
+"""``simify run CAPTURE --out DIR``: the whole job, capture to execution (simify.pipeline)."""
+
+from __future__ import annotations
+
+import sys
+
+from simify.commands.real2sim import TASKS
+
+DRIVERS = ("sim", "dry-run", "franka")
+
+
+def add_parser(sub) -> None:
+    """Register ``run`` on the ``simify`` sub-parsers."""
+    cmd = sub.add_parser(
+        "run",
+        help="the whole job: real2sim -> optimize -> evaluate -> execute, each in DIR/<stage>",
+        description=(
+            "Turn an RGB-D capture into a scene, search its best arrangement, score the plan and"
+            " execute it. Each stage writes its own folder under --out; a rerun reuses the"
+            " stages that finished (with the same settings) and goes on from there."
+        ),
+    )
+    cmd.add_argument("capture", help="RGB-D folder (see simify real2sim --help)")
+    cmd.add_argument("--out", required=True, help="the job's folder")
+    cmd.add_argument("--task", default="stacking", choices=TASKS)
+    cmd.add_argument("--roles", default=None, help="roles.json for real2sim")
+    cmd.add_argument("--driver", default="sim", choices=DRIVERS)
+    cmd.add_argument("--num-envs", type=int, default=None, help="default: the search config's")
+    cmd.add_argument("--generations", type=int, default=None, help="default: the search config's")
+    cmd.add_argument(
+        "--validation-candidates", type=int, default=None, help="default: the search config's"
+    )
+    cmd.add_argument("--repeats", type=int, default=2048, help="noisy rollouts of the evaluation")
+    cmd.add_argument("--seed", type=int, default=0)
+    cmd.add_argument("--no-pictures", action="store_true", help="no pictures of the execution")
+    cmd.add_argument("--host", default=None, help="the arm's address (franka driver)")
+    cmd.add_argument(
+        "--base-pose", type=float, nargs=3, metavar=("X", "Y", "YAW"), default=None,
+        help="robot base on the table (m, m, rad); default: chosen beside the objects",
+    )  # fmt: skip
+    cmd.set_defaults(func=cmd_run)
+
+
+def cmd_run(args) -> int:
+    """Run the pipeline; a failed stage exits 2 and names itself, keeping what came before."""
+    from simify.pipeline import PipelineConfig, PipelineError, run_pipeline
+
+    extra: list[str] = []
+    if args.host is not None:
+        extra += ["--host", args.host]
+    if args.base_pose is not None:
+        extra += ["--base-pose", *map(str, args.base_pose)]
+    config = PipelineConfig(
+        task=args.task,
+        roles=args.roles,
+        driver=args.driver,
+        num_envs=args.num_envs,
+        generations=args.generations,
+        validation_candidates=args.validation_candidates,
+        repeats=args.repeats,
+        seed=args.seed,
+        pictures=not args.no_pictures,
+        execute_args=tuple(extra),
+    )
+    try:
+        summary = run_pipeline(args.capture, args.out, config)
+    except PipelineError as exc:
+        print(f"simify run: error: {exc}", file=sys.stderr)
+        return 2
+    return 0 if not (summary.get("failures") or summary.get("not_tried")) else 1

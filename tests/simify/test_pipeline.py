@@ -1,0 +1,116 @@
+"""simify run: a rendered capture becomes a scene, a plan, its score and a simulated execution;
+a rerun reuses what finished; bad input stops at its stage and keeps what came before.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+import trimesh
+
+from real2sim.frames import Intrinsics, look_at
+from real2sim.inputs import write_input
+from real2sim.rgbd_renderer import render
+from simify.cli import main
+from simify.pipeline import PipelineConfig, PipelineError, run_pipeline, summary_text
+
+#: A short search: the chain is under test here, not the search's score.
+QUICK = PipelineConfig(
+    task="stacking", num_envs=16, generations=2, validation_candidates=4, repeats=32,
+    pictures=False,
+)  # fmt: skip
+
+
+def tabletop() -> list[trimesh.Trimesh]:
+    """A table with a box and a can that the Panda's 8 cm hand can take."""
+    table = trimesh.creation.box((1.0, 1.0, 0.04))
+    table.apply_translation((0, 0, -0.02))
+    box = trimesh.creation.box((0.09, 0.055, 0.07))
+    box.apply_translation((-0.10, 0.0, 0.035))
+    can = trimesh.creation.cylinder(radius=0.03, height=0.10, sections=48)
+    can.apply_translation((0.10, 0.03, 0.05))
+    return [table, box, can]
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    intrinsics = Intrinsics(fx=300, fy=300, cx=160, cy=120, width=320, height=240)
+    pose = look_at((0.05, -0.55, 0.45), (0.0, 0.0, 0.05))
+    frame = render(tabletop(), intrinsics, pose).frame
+    return write_input(tmp_path_factory.mktemp("run") / "capture", [frame])
+
+
+@pytest.fixture(scope="module")
+def job(capture, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run_out") / "job"
+    return out, run_pipeline(capture, out, QUICK, log=None)
+
+
+def test_every_stage_writes_its_folder_and_the_summary_reads_them(job):
+    out, summary = job
+    assert summary["stages"] == {s: "done" for s in ("real2sim", "search", "evaluation",
+                                                      "execution")}  # fmt: skip
+    for path in ("scene/scene.json", "search/plan.json", "evaluation/evaluate.json",
+                 "execution/execution.json", "pipeline.json"):  # fmt: skip
+        assert (out / path).stat().st_size > 0, path
+    # Two objects found in the capture (a box and a can), both movable for stacking.
+    assert sorted(summary["objects"].values()) == ["movable", "movable"]
+    plan = json.loads((out / "search" / "plan.json").read_text())
+    assert plan["scene"]["path"] == str(out / "scene")
+    # A stacking scene from a capture is searched as Simify-Stacking is: drop gaps of 2-5 mm.
+    assert plan["height_mode"] == "drop" and plan["drop_gap"] == [0.002, 0.005]
+    assert sorted(summary["order"]) == sorted(summary["objects"])
+    assert 0 <= summary["evaluated_score"] <= 100
+    # The simulated arm carried the plan out; what it could not place is named with its stage.
+    execution = json.loads((out / "execution" / "execution.json").read_text())
+    assert execution["driver"] == "sim"
+    outcomes = [*summary["placed"], *summary["failures"], *summary["not_tried"]]
+    assert sorted(outcomes) == sorted(summary["order"])
+    assert set(summary["failures"]) == {o["name"] for o in execution["objects"] if not o["ok"]}
+    text = summary_text(summary)
+    assert "found 2 objects" in text and "executed: placed" in text
+    record = json.loads((out / "pipeline.json").read_text())
+    assert record["summary"] == summary
+    assert record["stages"]["search"]["argv"][:2] == ["optimize", "Simify-Scene"]
+
+
+def test_a_rerun_reuses_every_finished_stage(job, capture):
+    out, summary = job
+    plan = (out / "search" / "plan.json").read_bytes()
+    lines: list[str] = []
+    again = run_pipeline(capture, out, QUICK, log=lines.append)
+    assert set(again["stages"].values()) == {"reused"}
+    assert (out / "search" / "plan.json").read_bytes() == plan
+    assert again["expected_score"] == summary["expected_score"]
+    assert any("search: reused" in line for line in lines)
+
+
+def test_a_rerun_with_other_settings_is_refused_and_changes_nothing(job, capture):
+    out, _ = job
+    record = (out / "pipeline.json").read_bytes()
+    other = PipelineConfig(**{**QUICK.__dict__, "generations": 3})
+    with pytest.raises(PipelineError, match="search stage had other settings"):
+        run_pipeline(capture, out, other, log=None)
+    assert (out / "pipeline.json").read_bytes() == record
+
+
+def test_a_capture_without_depth_stops_at_real2sim(capture, tmp_path, capsys):
+    broken = tmp_path / "capture"
+    shutil.copytree(capture, broken)
+    for depth in broken.glob("depth.*"):
+        depth.unlink()
+    out = tmp_path / "job"
+    assert main(["run", str(broken), "--out", str(out), "--generations", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "stage real2sim failed" in err
+    assert not (out / "search").exists() and not (out / "scene").exists()
+    record = json.loads((out / "pipeline.json").read_text())
+    assert record["stages"]["real2sim"]["status"] == "failed"
+
+
+def test_a_missing_capture_is_named(tmp_path):
+    with pytest.raises(PipelineError, match="not a folder"):
+        run_pipeline(tmp_path / "nothing", tmp_path / "job", QUICK, log=None)
+    assert not (tmp_path / "job").exists()
