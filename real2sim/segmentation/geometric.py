@@ -524,6 +524,7 @@ def split_by_color(
     min_fisher: float = 6.0,
     min_purity: float = 0.9,
     depth: int = 2,
+    min_chroma_distance: float = 3.0,
 ) -> list[np.ndarray]:
     """Split a cluster in two where its colours are bimodal and the modes lie apart in space.
 
@@ -533,6 +534,9 @@ def split_by_color(
     least ``min_share`` of the points, and when the two halves are spatially coherent: on
     average at least ``min_purity`` of a point's neighbours lie in its own half (text on a label
     interleaves; two objects side by side do not). Applied again to each half up to ``depth``.
+    The modes must also differ in chromaticity by ``min_chroma_distance``: two faces of one box
+    differ in brightness only, by their shading (a sugar box turned 40 degrees: top and side
+    22.6 and 11.5 in brightness, 0.3 apart in chromaticity), and are one object.
 
     Returns:
         Index arrays into ``pts``, one per part (the whole cluster when it is not split).
@@ -562,6 +566,8 @@ def split_by_color(
     purity = float((same.sum(1) / valid.sum(1)).mean())
     if gap < min_distance or fisher < min_fisher or share < min_share or purity < min_purity:
         return [np.arange(len(pts))]
+    if float(np.linalg.norm((c1 - c0)[:2])) < min_chroma_distance:  # shading, not two colours
+        return [np.arange(len(pts))]
     if not all(_connected(pts[sub][side], eps) for side in (halves, ~halves)):
         return [np.arange(len(pts))]
     # Every point takes the half of its nearest sampled neighbour.
@@ -578,6 +584,7 @@ def split_by_color(
             min_fisher,
             min_purity,
             depth - 1,
+            min_chroma_distance,
         ):
             out.append(part[sub_part])
     return out

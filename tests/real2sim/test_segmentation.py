@@ -581,3 +581,24 @@ def test_geometric_on_real_arc2017_frame():
     # are no longer cut at every pixel and fall into more pieces).
     assert found.mean() >= 0.3
     assert (found >= 0.35).sum() >= 5
+
+
+@pytest.mark.parametrize("yaw", [20, 40, 55, 70])
+def test_a_box_seen_at_an_angle_is_one_object(yaw):
+    """A YCB sugar box turned so that its top and two sides show: one object, not one per face.
+
+    The faces share a colour and differ in brightness by their shading only; at 40 degrees the
+    colour split used to cut the top off the box (a 4-object scene for 3 objects).
+    """
+    from real2sim.depth_noise import DepthNoise
+    from real2sim.ycb_scenes import build_scene, orbit_camera, render_scene
+
+    scene = build_scene([("004_sugar_box", -0.14, 0.0, np.radians(yaw)),
+                         ("005_tomato_soup_can", 0.0, 0.05)])  # fmt: skip
+    camera = orbit_camera((0.0, 0.0, 0.06), distance=0.75, elevation_deg=45.0)
+    shot = render_scene(scene, camera, DepthNoise(), rng=0)
+    seg = make_segmenter("geometric").segment([shot.noisy])
+    assert len(seg.objects) == 2, [len(o.points) for o in seg.objects]
+    box = seg.objects[int(np.argmin([o.points[:, 0].mean() for o in seg.objects]))]
+    seen = (shot.instance == 1) & shot.noisy.valid
+    assert box.masks[0][seen].mean() > 0.9  # the whole box, every face of it
