@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from simify import commands
 from simify.commands import evaluate, execute, optimize, real2sim, run, scenes
 
 #: The modules that add sub-commands, in the order ``simify --help`` lists them.
@@ -21,11 +22,7 @@ COMMAND_MODULES = (scenes, optimize, evaluate, real2sim, execute, run)
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``simify``."""
-    parser = argparse.ArgumentParser(prog="simify", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
-    for module in COMMAND_MODULES:
-        module.add_parser(sub)
-    return parser
+    return commands.build_parser(COMMAND_MODULES, description=__doc__.splitlines()[0])
 
 
 def main(argv: list[str] | None = None) -> int:

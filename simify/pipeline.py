@@ -17,7 +17,6 @@ its later stages would mix two runs. ``simify run`` is this function on the comm
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from collections.abc import Callable
@@ -169,13 +168,9 @@ def _run_stage(
 
 def _simify(argv: list[str]) -> int:
     """One ``simify`` sub-command of a stage, run in this process as the console script runs it."""
-    from simify.commands import evaluate, execute, optimize, real2sim
+    from simify.commands import build_parser, evaluate, execute, optimize, real2sim
 
-    parser = argparse.ArgumentParser(prog="simify")
-    sub = parser.add_subparsers(dest="command", required=True)
-    for module in (real2sim, optimize, evaluate, execute):
-        module.add_parser(sub)
-    args = parser.parse_args(argv)
+    args = build_parser((real2sim, optimize, evaluate, execute)).parse_args(argv)
     return args.func(args)
 
 

@@ -9,7 +9,7 @@ them without being listed twice.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 from simify_gym.codec import HEIGHT_MODES
@@ -99,7 +99,3 @@ class EnvConfig:
     def for_worker(self) -> EnvConfig:
         """The config of a worker process's env: one process on the CPU, the same physics."""
         return replace(self, sim_backend="cpu", num_workers=1)
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain values (the settle thresholds as a dict)."""
-        return asdict(self)

@@ -19,8 +19,8 @@ def atomic_write(
 
     The temporary file is flushed and fsynced before the rename, and the folder after it where
     the platform allows, so neither a crash nor a full disk leaves a half-written file (or none)
-    in place of a good one. Every file the project writes (plans, scenes' JSON, checkpoints,
-    summaries, pictures) goes through here.
+    in place of a good one. Plans, summaries, histories, checkpoints, ``execution.json`` and the
+    search's pictures go through here (see docs/design.md, "Files").
 
     Args:
         path: The destination; its folder is created if missing.

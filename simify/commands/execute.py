@@ -17,17 +17,8 @@ def add_parser(sub) -> None:
     )
     cmd.add_argument("plan", help="plan.json from simify optimize")
     cmd.add_argument("--scene", default=None, help="scene directory (default: the plan's own)")
-    cmd.add_argument("--driver", default="sim", choices=DRIVER_NAMES)
     cmd.add_argument("--speed", type=float, default=0.5, help="speed factor in (0, 1]")
-    cmd.add_argument(
-        "--base-pose",
-        type=float,
-        nargs=3,
-        metavar=("X", "Y", "YAW"),
-        default=None,
-        help="robot base on the table (m, m, rad); default: chosen beside the objects",
-    )
-    cmd.add_argument("--host", default=None, help="the arm's address (franka driver)")
+    add_arm_arguments(cmd)
     cmd.add_argument("--out", default=None, help="folder for execution.json (and trajectories)")
     cmd.add_argument(
         "--seed", type=int, default=0, help="seed of the grasp sampling and perception noise"
@@ -39,6 +30,20 @@ def add_parser(sub) -> None:
         help="skip the pictures of a simulated execution (PNG frames, a grid, a GIF)",
     )
     cmd.set_defaults(func=cmd_execute)
+
+
+def add_arm_arguments(parser) -> None:
+    """``--driver``, ``--base-pose`` and ``--host`` (``simify execute``, ``simify run``)."""
+    parser.add_argument("--driver", default="sim", choices=DRIVER_NAMES)
+    parser.add_argument(
+        "--base-pose",
+        type=float,
+        nargs=3,
+        metavar=("X", "Y", "YAW"),
+        default=None,
+        help="robot base on the table (m, m, rad); default: chosen beside the objects",
+    )
+    parser.add_argument("--host", default=None, help="the arm's address (franka driver)")
 
 
 def add_perception_arguments(parser) -> None:

@@ -6,7 +6,7 @@ import json
 import sys
 from pathlib import Path
 
-TASKS = ("stacking", "cantilever", "dominoes")
+from real2sim.roles import TASK_NAMES
 
 
 def add_parser(sub) -> None:
@@ -22,7 +22,7 @@ def add_parser(sub) -> None:
     )
     cmd.add_argument("input", help="input folder")
     cmd.add_argument("--out", required=True, help="scene folder to write")
-    cmd.add_argument("--task", default="stacking", choices=TASKS)
+    cmd.add_argument("--task", default="stacking", choices=TASK_NAMES)
     cmd.add_argument("--roles", default=None, help="roles.json: roles, names, task overrides")
     cmd.add_argument("--segmenter", default="geometric", help="geometric, masks or sam2")
     cmd.add_argument(

@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import sys
 
-from simify.commands.real2sim import TASKS
-
-DRIVERS = ("sim", "dry-run", "franka")
+from real2sim.roles import TASK_NAMES
+from simify.commands.execute import add_arm_arguments
 
 
 def add_parser(sub) -> None:
@@ -22,9 +21,8 @@ def add_parser(sub) -> None:
     )
     cmd.add_argument("capture", help="RGB-D folder (see simify real2sim --help)")
     cmd.add_argument("--out", required=True, help="the job's folder")
-    cmd.add_argument("--task", default="stacking", choices=TASKS)
+    cmd.add_argument("--task", default="stacking", choices=TASK_NAMES)
     cmd.add_argument("--roles", default=None, help="roles.json for real2sim")
-    cmd.add_argument("--driver", default="sim", choices=DRIVERS)
     cmd.add_argument("--num-envs", type=int, default=None, help="default: the search config's")
     cmd.add_argument("--generations", type=int, default=None, help="default: the search config's")
     cmd.add_argument(
@@ -33,11 +31,7 @@ def add_parser(sub) -> None:
     cmd.add_argument("--repeats", type=int, default=2048, help="noisy rollouts of the evaluation")
     cmd.add_argument("--seed", type=int, default=0)
     cmd.add_argument("--no-pictures", action="store_true", help="no pictures of the execution")
-    cmd.add_argument("--host", default=None, help="the arm's address (franka driver)")
-    cmd.add_argument(
-        "--base-pose", type=float, nargs=3, metavar=("X", "Y", "YAW"), default=None,
-        help="robot base on the table (m, m, rad); default: chosen beside the objects",
-    )  # fmt: skip
+    add_arm_arguments(cmd)
     cmd.set_defaults(func=cmd_run)
 
 

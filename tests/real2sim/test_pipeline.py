@@ -20,22 +20,27 @@ BOX = (0.12, 0.08, 0.10)  # x, y, z extents (m)
 CAN = (0.035, 0.12)  # radius, height
 
 
-def tabletop():
+def tabletop(box_size=BOX, can_size=CAN):
+    """A table with a box (x, y, z extents) and a can (radius, height) standing on it."""
     table = trimesh.creation.box((1.0, 1.0, 0.04))
     table.apply_translation((0, 0, -0.02))
-    box = trimesh.creation.box(BOX)
-    box.apply_translation((-0.10, 0.0, BOX[2] / 2))
-    can = trimesh.creation.cylinder(radius=CAN[0], height=CAN[1], sections=48)
-    can.apply_translation((0.10, 0.03, CAN[1] / 2))
+    box = trimesh.creation.box(box_size)
+    box.apply_translation((-0.10, 0.0, box_size[2] / 2))
+    can = trimesh.creation.cylinder(radius=can_size[0], height=can_size[1], sections=48)
+    can.apply_translation((0.10, 0.03, can_size[1] / 2))
     return [table, box, can]
+
+
+def write_capture(folder, meshes):
+    """One exact 320 x 240 view of ``meshes``, written as a ``simify real2sim`` input folder."""
+    intrinsics = Intrinsics(fx=300, fy=300, cx=160, cy=120, width=320, height=240)
+    pose = look_at((0.05, -0.55, 0.45), (0.0, 0.0, 0.05))
+    return write_input(folder, [render(meshes, intrinsics, pose).frame])
 
 
 @pytest.fixture(scope="module")
 def input_dir(tmp_path_factory):
-    intrinsics = Intrinsics(fx=300, fy=300, cx=160, cy=120, width=320, height=240)
-    pose = look_at((0.05, -0.55, 0.45), (0.0, 0.0, 0.05))
-    frame = render(tabletop(), intrinsics, pose).frame
-    return write_input(tmp_path_factory.mktemp("r2s") / "input", [frame])
+    return write_capture(tmp_path_factory.mktemp("r2s") / "input", tabletop())
 
 
 @pytest.fixture(scope="module")

@@ -8,13 +8,10 @@ import json
 import shutil
 
 import pytest
-import trimesh
 
-from real2sim.frames import Intrinsics, look_at
-from real2sim.inputs import write_input
-from real2sim.rgbd_renderer import render
 from simify.cli import main
 from simify.pipeline import PipelineConfig, PipelineError, run_pipeline, summary_text
+from tests.real2sim.test_pipeline import tabletop, write_capture
 
 #: A short search: the chain is under test here, not the search's score.
 QUICK = PipelineConfig(
@@ -23,23 +20,11 @@ QUICK = PipelineConfig(
 )  # fmt: skip
 
 
-def tabletop() -> list[trimesh.Trimesh]:
-    """A table with a box and a can that the Panda's 8 cm hand can take."""
-    table = trimesh.creation.box((1.0, 1.0, 0.04))
-    table.apply_translation((0, 0, -0.02))
-    box = trimesh.creation.box((0.09, 0.055, 0.07))
-    box.apply_translation((-0.10, 0.0, 0.035))
-    can = trimesh.creation.cylinder(radius=0.03, height=0.10, sections=48)
-    can.apply_translation((0.10, 0.03, 0.05))
-    return [table, box, can]
-
-
 @pytest.fixture(scope="module")
 def capture(tmp_path_factory):
-    intrinsics = Intrinsics(fx=300, fy=300, cx=160, cy=120, width=320, height=240)
-    pose = look_at((0.05, -0.55, 0.45), (0.0, 0.0, 0.05))
-    frame = render(tabletop(), intrinsics, pose).frame
-    return write_input(tmp_path_factory.mktemp("run") / "capture", [frame])
+    # A box and a can that the Panda's 8 cm hand can take.
+    meshes = tabletop(box_size=(0.09, 0.055, 0.07), can_size=(0.03, 0.10))
+    return write_capture(tmp_path_factory.mktemp("run") / "capture", meshes)
 
 
 @pytest.fixture(scope="module")
