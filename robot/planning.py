@@ -92,47 +92,11 @@ class Planner:
             self.world, self.kinematics, planning_time=planning_time, rrt_attempts=rrt_attempts
         )
 
-    # -- settings, kept on the parts that use them -------------------------------------------
+    # -- the base ---------------------------------------------------------------------------
     @property
     def base_pose(self) -> np.ndarray:
         """``(7,)`` robot base pose in the world (fixed at construction)."""
         return self.world.base_pose.copy()
-
-    @property
-    def gripper_width(self) -> float:
-        """Finger opening the model's finger joints are set to in every check (m)."""
-        return self.world.gripper_width
-
-    @gripper_width.setter
-    def gripper_width(self, width: float) -> None:
-        self.world.gripper_width = width
-
-    @property
-    def planning_time(self) -> float:
-        """RRTConnect's time limit per plan (s)."""
-        return self.paths.planning_time
-
-    @planning_time.setter
-    def planning_time(self, seconds: float) -> None:
-        self.paths.planning_time = seconds
-
-    @property
-    def rrt_attempts(self) -> int:
-        """RRT tries before giving up."""
-        return self.paths.rrt_attempts
-
-    @rrt_attempts.setter
-    def rrt_attempts(self, attempts: int) -> None:
-        self.paths.rrt_attempts = attempts
-
-    @property
-    def ik_restarts(self) -> int:
-        """Random restarts of each IK query (after its seeds)."""
-        return self.kinematics.ik_restarts
-
-    @ik_restarts.setter
-    def ik_restarts(self, restarts: int) -> None:
-        self.kinematics.ik_restarts = restarts
 
     # -- kinematics -------------------------------------------------------------------------
     def to_base(self, pose) -> np.ndarray:

@@ -18,6 +18,7 @@ its later stages would mix two runs. ``simify run`` is this function on the comm
 from __future__ import annotations
 
 import json
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -158,7 +159,7 @@ def _run_stage(
     except SystemExit as exc:  # the commands exit on bad arguments
         code = exc.code if isinstance(exc.code, int) else 2
         if not isinstance(exc.code, int) and exc.code is not None:
-            print(exc.code)
+            print(exc.code, file=sys.stderr)  # as Python prints a SystemExit's message
     if log is not None:
         log(f"{counter} {stage}: exit {code} after {time.perf_counter() - start:.0f} s")
     # An execution that placed fewer objects than planned exits 1 but wrote its report.
