@@ -95,6 +95,18 @@ def test_a_capture_without_depth_stops_at_real2sim(capture, tmp_path, capsys):
     assert record["stages"]["real2sim"]["status"] == "failed"
 
 
+def test_a_capture_with_no_table_stops_at_real2sim(tmp_path, capsys):
+    # The box and the can, floating: the largest plane is a face of the box, standing upright,
+    # which real2sim refuses as the table (a camera pose gives it the world's z-up).
+    objects_alone = tabletop()[1:]
+    capture = write_capture(tmp_path / "capture", objects_alone)
+    out = tmp_path / "job"
+    assert main(["run", str(capture), "--out", str(out), "--generations", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "camera_pose: the table plane is tilted" in err and "stage real2sim failed" in err
+    assert not (out / "scene").exists() and not (out / "search").exists()
+
+
 def test_a_missing_capture_is_named(tmp_path):
     with pytest.raises(PipelineError, match="not a folder"):
         run_pipeline(tmp_path / "nothing", tmp_path / "job", QUICK, log=None)
