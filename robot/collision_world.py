@@ -1,19 +1,23 @@
-"""The Panda's collision world over mplib 0.1.1: obstacles, a held box, collision checks.
+"""The Panda's collision world over mplib 0.1.1: obstacles, a held object, collision checks.
 
 mplib 0.1.1 places an attached body with the base-frame link pose and checks it against the point
 cloud only. So the mplib robot stays at the origin, every obstacle is moved into the base frame,
-boxes are also sampled into the point cloud (within reach) so that a held object sees them, and
-:class:`CollisionWorld` checks a held box against the arm's own links itself.
+boxes are also sampled into the point cloud (within reach), and :class:`CollisionWorld` checks a
+held object's convex parts (:mod:`robot.held_object`) against the arm's own links, the boxes and
+the point cloud itself.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from robot.held_object import HELD_NAME, HeldShape
 from robot.obstacles import Obstacles, box_surface_points
-from robot.poses import compose
 from robot.trajectory import GRIPPER_OPEN, PANDA_DOF
 from simify_scene.geometry import matrix_to_pose, pose_to_matrix
+
+#: The name collision reports give the point cloud (mplib's own name for it).
+CLOUD_NAME = "point_cloud"
 
 #: Point-cloud points closer than this to the base's vertical axis, below 5 cm, are ignored.
 BASE_RADIUS = 0.2
@@ -47,10 +51,12 @@ class CollisionWorld:
         self.pin = mp.pinocchio_model
         self.ee = mp.move_group_link_id
         self.gripper_width = GRIPPER_OPEN
-        self._boxes: list[str] = []
-        self._has_points = False
+        self._boxes: dict = {}  # name -> fcl object, base frame
+        self._cloud: tuple[np.ndarray, float] | None = None  # points (base frame), resolution
+        self._cloud_object = None  # its OcTree, built when a held object is first checked
         self._attached = False
-        self._held: tuple | None = None
+        self._held: HeldShape | None = None
+        self._exempt: set[str] = set()
         fcl_model = mp.robot.get_fcl_model()
         self._link_names = list(fcl_model.get_collision_link_names())
         self._link_objects = list(fcl_model.get_collision_objects())
@@ -78,7 +84,7 @@ class CollisionWorld:
         """
         for name in self._boxes:
             self._world.remove_normal_object(name)
-        self._boxes = []
+        self._boxes = {}
         res = float(obstacles.point_radius)
         clouds = [self._add_box(box, res, reach) for box in obstacles.boxes]
         if obstacles.points is not None and len(obstacles.points):
@@ -88,8 +94,9 @@ class CollisionWorld:
         # what lies under the base (the table it stands on) is no obstacle
         under = (np.linalg.norm(cloud[:, :2], axis=1) < BASE_RADIUS) & (cloud[:, 2] < 0.05)
         cloud = cloud[~under]
-        self._has_points = len(cloud) > 0
-        if self._has_points:
+        self._cloud = (cloud, res) if len(cloud) else None
+        self._cloud_object = None
+        if self._cloud is not None:
             self._world.update_point_cloud(cloud, res)
 
     def _add_box(self, box, res: float, reach: float) -> np.ndarray:
@@ -100,60 +107,80 @@ class CollisionWorld:
         size = np.asarray(box.size, dtype=float) + 2 * box.margin
         obj = fcl.CollisionObject(fcl.Box(*size), p[:3], p[3:])
         self._world.set_normal_object(box.name, obj)
-        self._boxes.append(box.name)
+        self._boxes[box.name] = obj
         # voxels spill up to one resolution past their points: sample a box shrunk by that
         inner = np.maximum(size - res, 1e-3)
         pts = box_surface_points(inner, p, max(2 * res, 0.02))
         return pts[np.linalg.norm(pts, axis=1) < reach]
 
-    def attach_box(self, size, pose_in_ee, q=None) -> None:
-        """Attach a box (a held object) to the end-effector link.
+    def attach(self, parts, pose_in_ee, q=None) -> None:
+        """Attach a held object, as its convex parts, to the end-effector link.
 
-        mplib checks an attached box against the point cloud only; the world also checks it
-        against the arm's own links (all but the hand and fingers that hold it, and any link
-        the box already overlaps at ``q``, the configuration it is grasped in).
+        mplib checks the parts' triangles against the point cloud (inside its RRT); the world
+        checks the solid parts against the arm's own links (all but the hand and fingers that
+        hold it, and any link the parts already overlap at ``q``, the configuration it is grasped
+        in), the box obstacles and the point cloud.
 
         Args:
-            size: ``(3,)`` full extents (m).
-            pose_in_ee: ``(7,)`` the box centre's pose in the end-effector frame.
+            parts: Convex parts (``trimesh.Trimesh``) in the object's frame.
+            pose_in_ee: ``(7,)`` the object frame's pose in the end-effector frame.
             q: ``(7,)`` the grasp configuration, or None.
         """
-        from mplib.pymp.collision_detection import fcl
-
-        self._world.update_attached_box(np.asarray(size, float), self.ee, np.asarray(pose_in_ee))
-        box = fcl.CollisionObject(fcl.Box(*np.asarray(size, float)), np.zeros(3), [1, 0, 0, 0])
-        self._held = (box, np.asarray(pose_in_ee, dtype=float), set(HELD_BY))
+        held = HeldShape(parts, pose_to_matrix(np.asarray(pose_in_ee, dtype=float)))
+        self._world.update_attached_tool(held.triangles, self.ee, held.pose_in_ee)
+        self._held, self._exempt = held, set(HELD_BY)
         if q is not None:
-            self._held[2].update(self.held_hits(q))
+            self._exempt |= {pair.split("-")[0] for pair in self.held_hits(q, links_only=True)}
+
+    def attach_box(self, size, pose_in_ee, q=None) -> None:
+        """Attach a box of full extents ``size`` centred at ``pose_in_ee`` (see :meth:`attach`)."""
+        import trimesh
+
+        self.attach([trimesh.creation.box(np.asarray(size, dtype=float))], pose_in_ee, q)
 
     def detach(self) -> None:
-        """Drop the attached box."""
+        """Drop the attached object."""
         self._world.remove_attach()
         self._held = None
 
     # -- checks -----------------------------------------------------------------------------
     def set_flags(self, attached: bool) -> None:
-        """Check against the point cloud when there is one; check the held box if ``attached``."""
-        self._world.set_use_point_cloud(self._has_points)
+        """Check the point cloud when there is one, and the held object if ``attached``."""
+        self._world.set_use_point_cloud(self._cloud is not None)
         self._world.set_use_attach(attached)
         self._attached = attached
 
-    def held_hits(self, q: np.ndarray) -> list[str]:
-        """The arm's links (not exempt) that the held box overlaps at ``q``."""
-        from mplib.pymp.collision_detection import fcl
+    def held_hits(self, q: np.ndarray, *, links_only: bool = False) -> list[str]:
+        """What the held object's parts overlap at ``q``: pairs ``"<thing>-held_object"``.
 
+        Args:
+            q: ``(7,)`` or the model's full configuration.
+            links_only: Check the arm's links only (not the boxes and the point cloud).
+        """
         if self._held is None:
             return []
-        box, in_ee, exempt = self._held
         self._world.set_qpos_all(np.asarray(q[:PANDA_DOF], dtype=float))
         self.pin.compute_forward_kinematics(self.full(q))
-        box.set_transformation(compose(self.pin.get_link_pose(self.ee), in_ee))
-        request = fcl.CollisionRequest()
-        return [
-            name
+        self._held.place(self.pin.get_link_pose(self.ee))
+        things = [
+            (name, link)
             for name, link in zip(self._link_names, self._link_objects)
-            if name not in exempt and fcl.collide(box, link, request).is_collision()
+            if name not in self._exempt
         ]
+        if not links_only:
+            things += [*self._boxes.items(), *self._cloud_things()]
+        return [f"{name}-{HELD_NAME}" for name, obj in things if self._held.touches(obj)]
+
+    def _cloud_things(self) -> list[tuple[str, object]]:
+        """The point cloud as an fcl OcTree (mplib's is not exposed), built on first use."""
+        from mplib.pymp.collision_detection import fcl
+
+        if self._cloud is None:
+            return []
+        if self._cloud_object is None:
+            points, res = self._cloud
+            self._cloud_object = fcl.CollisionObject(fcl.OcTree(points, res))
+        return [(CLOUD_NAME, self._cloud_object)]
 
     def collisions(self, qpos, *, attached: bool = False) -> list[str]:
         """Colliding pairs ``"a-b"`` at ``qpos`` (self and environment); empty when free."""
@@ -162,7 +189,7 @@ class CollisionWorld:
         res = self._world.collide_full()
         pairs = {f"{c.link_name1}-{c.link_name2}" for c in res}
         if attached:
-            pairs |= {f"{link}-held_object" for link in self.held_hits(self.full(qpos))}
+            pairs |= set(self.held_hits(self.full(qpos)))
         return sorted(pairs)
 
     def collides(self, q: np.ndarray) -> bool:
@@ -177,7 +204,7 @@ class CollisionWorld:
 
         Args:
             path: ``(N, 7)`` waypoints.
-            attached: Include the attached box.
+            attached: Include the held object.
 
         Returns:
             The colliding pairs at the first colliding configuration, or None.

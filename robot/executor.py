@@ -25,7 +25,7 @@ from robot.drivers.base import Driver
 from robot.grasps import filter_pick_place, iter_ranked, sample_grasps, world_parts
 from robot.kinematics import SeededReach
 from robot.motion import (
-    BoxObstacle,
+    HeldObject,
     Obstacles,
     Planner,
     mesh_points,
@@ -36,7 +36,6 @@ from robot.motion import (
 from robot.perception import NoisyPoses, RegisteredPoses, pose_surface_error, scene_camera
 from robot.trajectory import GRIPPER_OPEN, STAGES, ObjectMotion, Segment, TimedTrajectory
 from simify_gym.tasks import SettledScene, make_task
-from simify_scene.geometry import transform_points
 from simify_scene.scene_format import SceneSpec
 
 #: The Panda's ready pose (Franka's: the hand 31 cm in front of the base, 49 cm up), rad.
@@ -277,12 +276,9 @@ def _among(grasp, poses: list[np.ndarray]) -> bool:
     )
 
 
-def _held_box(obj, pose: np.ndarray) -> BoxObstacle:
-    """The object's bounding box at ``pose`` (the planner attaches it to the hand)."""
-    low, high = obj.visual.bounds
-    centre = (low + high) / 2
-    world = transform_points(pose, centre[None])[0]
-    return BoxObstacle(obj.name, tuple(float(v) for v in high - low), (*world, *pose[3:]))
+def _held(obj, pose: np.ndarray) -> HeldObject:
+    """The object at ``pose`` as its convex parts (the planner attaches them to the hand)."""
+    return HeldObject(obj.name, tuple(obj.convex_parts), tuple(float(v) for v in pose))
 
 
 class Executor:
@@ -447,7 +443,7 @@ class Executor:
                 obstacles,
                 approach=APPROACH,
                 speed=cfg.speed,
-                held_object=_held_box(obj, pick),
+                held_object=_held(obj, pick),
                 held_points=held_points,
                 object_name=name,
                 ik_seeds=[*reach.solutions(4), READY],

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from robot.held_object import HeldObject
 from robot.planning import (
     DEFAULT_BASE_POSE,
     GOAL_ALTERNATIVES,
@@ -53,6 +54,7 @@ __all__ = [
     "DEFAULT_BASE_POSE",
     "PANDA_REST_QPOS",
     "BoxObstacle",
+    "HeldObject",
     "JointLimits",
     "Obstacles",
     "Planner",
@@ -173,7 +175,7 @@ def plan_pick_and_place(
     lift: float = 0.10,
     approach: float = 0.08,
     speed: float = 0.5,
-    held_object: BoxObstacle | None = None,
+    held_object: HeldObject | BoxObstacle | None = None,
     held_points: np.ndarray | None = None,
     object_name: str = "object",
     guard_height: float = 0.02,
@@ -196,11 +198,12 @@ def plan_pick_and_place(
         lift: Height of the lift and of the hover above the place pose (m).
         approach: Pre-grasp distance and retreat distance along the TCP's z axis (m).
         speed: Speed factor of every segment but the descent (0 < speed <= 1).
+        held_object: The picked object at the pick (its convex parts, or a box): the obstacle
+            the approach avoids, attached to the hand, as those parts, from the transfer on.
+            None plans without it.
         held_points: ``(P, 3)`` the picked object's surface points at the pick (world): the
-            obstacle the approach to the pre-grasp avoids, in place of ``held_object``'s box
-            (a bottle's box fills the space around its neck that a neck grasp reaches into).
-        held_object: The picked object's box at the pick (world): an obstacle for the approach,
-            attached to the hand from the transfer on. None plans without it.
+            obstacle the approach to the pre-grasp avoids; default: points on ``held_object``'s
+            parts.
         object_name: Name recorded in the result.
         guard_height: Height above the place pose where the guarded descent begins (m).
         overshoot: How far below the place pose the descent is aimed (m).
@@ -219,6 +222,10 @@ def plan_pick_and_place(
         failure nothing is produced. Either way the planner's world holds ``obstacles`` again,
         with nothing attached, so reachability tests after it see the same world as before.
     """
+    if isinstance(held_object, BoxObstacle):
+        held_object = HeldObject.box(held_object.name, held_object.size, held_object.pose)
+    if held_points is None and held_object is not None:
+        held_points = held_object.surface_points()
     try:
         job = _PickPlace(
             np.asarray(grasp_pose_world, dtype=float), np.asarray(place_pose_world, dtype=float),
@@ -243,7 +250,7 @@ class _PickPlace:
     lift: float
     approach: float
     speed: float
-    held_object: BoxObstacle | None
+    held_object: HeldObject | None
     held_points: np.ndarray | None
     object_name: str
     guard_height: float
@@ -336,9 +343,6 @@ def _approach_obstacles(job: _PickPlace) -> Obstacles:
         points = job.held_points
         cloud = points if obstacles.points is None else np.vstack([obstacles.points, points])
         return Obstacles(obstacles.boxes, cloud, obstacles.point_radius)
-    if job.held_object is not None:
-        boxes = [*obstacles.boxes, job.held_object]
-        return Obstacles(boxes, obstacles.points, obstacles.point_radius)
     return obstacles
 
 
@@ -370,19 +374,19 @@ def _transfer(
     q: np.ndarray,
     q_grasp: np.ndarray,
 ) -> TimedTrajectory | PlanningFailure:
-    """The ``transfer``: from ``q`` (lifted), carrying the held box, to a hover configuration.
+    """The ``transfer``: from ``q`` (lifted), carrying the held object, to a hover configuration.
 
     Args:
         planner: The robot.
         job: The request.
         places: Place configurations (the hovers are straight above them: the way down exists).
         q: Where the lift ended.
-        q_grasp: The grasp configuration (the held box's links there are exempt).
+        q_grasp: The grasp configuration (the links the held object overlaps there are exempt).
     """
     held = job.held_object
     if held is not None:
-        in_tcp = np.linalg.inv(pose_to_matrix(job.grasp)) @ pose_to_matrix(held.pose)
-        planner.attach_box(held.size, matrix_to_pose(in_tcp), q_grasp)
+        in_tcp = np.linalg.inv(pose_to_matrix(job.grasp)) @ pose_to_matrix(np.asarray(held.pose))
+        planner.attach(held.parts, matrix_to_pose(in_tcp), q_grasp)
     hover = planner.offset_pose(job.place, np.array([0.0, 0.0, 1.0]) * job.lift)
     ups = [planner.plan_line(p, hover) for p in places]
     hovers = [path[-1] for path in ups if not isinstance(path, PlanningFailure)]

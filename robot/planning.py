@@ -8,7 +8,7 @@ by straight joint-space lines, collision-checked by mplib; :mod:`robot.timing` t
 :class:`Planner` is the one object callers hold; it composes three parts, each in its own module:
 
 - :class:`~robot.collision_world.CollisionWorld`: obstacles moved into the base frame, the held
-  box, collision checks (mplib's and the held box against the arm's own links);
+  object as its convex parts, collision checks (mplib's, and the held parts' own);
 - :class:`~robot.ik.IKSolver`: FK and seeded, joint-limited, collision-free IK;
 - :class:`~robot.paths.PathPlanner`: straight joint lines, RRTConnect, Cartesian lines.
 
@@ -150,15 +150,19 @@ class Planner:
         """Replace the world's obstacles (see :meth:`CollisionWorld.set_obstacles`)."""
         self.world.set_obstacles(obstacles, reach=reach)
 
-    def attach_box(self, size, pose_in_ee, q=None) -> None:
-        """Attach a box (a held object) to the end-effector link.
+    def attach(self, parts, pose_in_ee, q=None) -> None:
+        """Attach a held object, as its convex parts, to the end-effector link.
 
-        See :meth:`robot.collision_world.CollisionWorld.attach_box`.
+        See :meth:`robot.collision_world.CollisionWorld.attach`.
         """
+        self.world.attach(parts, pose_in_ee, q)
+
+    def attach_box(self, size, pose_in_ee, q=None) -> None:
+        """Attach a box (a held object) to the end-effector link (see :meth:`attach`)."""
         self.world.attach_box(size, pose_in_ee, q)
 
     def detach(self) -> None:
-        """Drop the attached box."""
+        """Drop the attached object."""
         self.world.detach()
 
     def collisions(self, qpos, *, attached: bool = False) -> list[str]:

@@ -406,3 +406,17 @@ def test_grasps_stop_when_the_planning_budget_is_spent(tmp_path, monkeypatch):
     sampled, free, tried = outcome.grasps
     assert free > 16 and 2 <= tried <= 4  # about 0.12 s / 0.05 s of them, not 16
     assert len(outcome.planning_failures) == tried
+
+
+def test_a_roll_over_a_bottle_neck_is_placed(tmp_path):
+    """A plan from a 5-generation Simify-Stacking search (README defaults otherwise) puts the tape
+    roll over the bottle's neck: the planner holds it as its convex parts, so the way down exists
+    (held as its bounding box, it collided with the neck: 2 of 3 placed)."""
+    from simify_gym.builtin import builtin_scene_dir
+    from simify_scene.plan_format import load_plan
+
+    plan = load_plan(Path(__file__).parent / "data" / "stacking_roll_over_neck.plan.json")
+    scene = load_scene(builtin_scene_dir(plan["scene"]["name"]))
+    report = Executor(scene, make_driver("sim"), log=None).run(plan)
+    assert [o.ok for o in report.objects] == [True, True, True], [o.reason for o in report.objects]
+    assert report.objects[-1].name == "tape_roll"

@@ -265,3 +265,70 @@ def test_reach_test_is_exact_where_the_ik_succeeds():
     far = pose_to_matrix([0.0, 1.2, 0.3, 1.0, 0.0, 0.0, 0.0])
     assert "reaches" in reach_problem(far)
     assert pl.ik([0.0, 1.2, 0.3, 1.0, 0.0, 0.0, 0.0]) is None
+
+
+def square_ring(outer: float = 0.2, bar: float = 0.015, height: float = 0.03) -> list:
+    """A square frame as its four convex bars, object frame at its centre."""
+    import trimesh
+
+    long, off = (outer, bar, height), (outer - bar) / 2
+    parts = []
+    for axis in (0, 1):
+        for sign in (-1.0, 1.0):
+            size = long if axis == 0 else (bar, outer, height)
+            centre = np.zeros(3)
+            centre[1 - axis] = sign * off
+            parts.append(
+                trimesh.creation.box(size, trimesh.transformations.translation_matrix(centre))
+            )
+    return parts
+
+
+def test_a_ring_is_lowered_over_a_peg_as_its_own_shape_not_its_box(planner):
+    """A held frame goes down around a peg; its bounding box would cover the peg."""
+    import trimesh
+
+    from robot.motion import HeldObject, mesh_points
+
+    parts = square_ring()
+    pick, place = (0.1, -0.25, 0.015, 1.0, 0.0, 0.0, 0.0), (0.1, 0.1, 0.015, 1.0, 0.0, 0.0, 0.0)
+    peg = trimesh.creation.cylinder(radius=0.012, height=0.04)
+    obstacles = Obstacles([table_box()], mesh_points(peg, (0.1, 0.1, 0.02, 1, 0, 0, 0)))
+    # a top grasp across the bar at +y (the fingers close along the world y axis)
+    off = np.array([0.0, 0.0925, 0.0])
+    grasp = np.array([*(np.array(pick[:3]) + off), *DOWN])
+    goal = np.array([*(np.array(place[:3]) + off), *DOWN])
+    ring = HeldObject("ring", tuple(parts), pick)
+    motion = plan_pick_and_place(planner, Q0, grasp, goal, obstacles, held_object=ring)
+    assert not isinstance(motion, PlanningFailure), motion
+    assert [s.name for s in motion.segments] == list(SEGMENTS)
+
+    box = HeldObject.box("ring", trimesh.util.concatenate(parts).extents, pick)
+    boxed = plan_pick_and_place(planner, Q0, grasp, goal, obstacles, held_object=box)
+    assert isinstance(boxed, PlanningFailure)
+    assert boxed.segment == "pre_place" and "point_cloud" in boxed.reason
+
+
+def test_held_parts_are_checked_against_the_boxes_and_the_cloud():
+    """mplib checks an attached body against the point cloud only; the world adds the rest."""
+    pl = Planner()
+    q = np.array(PANDA_REST_QPOS)
+    tcp = pl.fk(q)
+    below = BoxObstacle("block", (0.1, 0.1, 0.1), (*(tcp[:3] - [0, 0, 0.12]), 1, 0, 0, 0), 0.0)
+    pl.set_obstacles(Obstacles([below]), reach=0.0)  # no box points in the cloud
+    pl.attach_box([0.04, 0.04, 0.2], [0.0, 0.0, 0.1, 1.0, 0.0, 0.0, 0.0])  # pokes 10 cm down
+    assert pl.collisions(q) == []
+    assert "block-held_object" in pl.collisions(q, attached=True)
+    cloud = mesh_points_of_box((0.1, 0.1, 0.1), tcp[:3] - [0, 0, 0.12])
+    pl.set_obstacles(Obstacles([], cloud))
+    assert "point_cloud-held_object" in pl.collisions(q, attached=True)
+    pl.detach()
+    assert pl.collisions(q, attached=True) == []
+
+
+def mesh_points_of_box(size, centre) -> np.ndarray:
+    import trimesh
+
+    from robot.motion import mesh_points
+
+    return mesh_points(trimesh.creation.box(size), (*centre, 1.0, 0.0, 0.0, 0.0))
