@@ -15,7 +15,7 @@ the choice is both wider and less lucky than ``K`` candidates with ``repeats`` r
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -83,6 +83,7 @@ class ValidationResult:
         nan_counts: ``(K,)`` NaN rollouts per candidate.
         seed: The seed ``validate`` was called with.
         rounds: ``(candidates, repeats)`` of each round run.
+        candidates: ``(K, dim)`` the candidates validated, in the order given.
     """
 
     index: int
@@ -95,6 +96,28 @@ class ValidationResult:
     nan_counts: np.ndarray
     seed: int
     rounds: list[tuple[int, int]] = field(default_factory=list)
+    candidates: np.ndarray | None = None
+
+    def preference(self) -> np.ndarray:
+        """Candidate rows best first: the rounds they reached, then their mean reward.
+
+        Row 0 is :attr:`index`, the validation's choice; then the other finalists by mean, then
+        the candidates dropped after the round before, and so on (for a next-best candidate
+        where the best one cannot be used, e.g. where no arm can carry it out).
+        """
+        return np.lexsort((np.arange(self.means.size), -self.means, -self.counts))
+
+    def chosen(self, row: int) -> ValidationResult:
+        """A copy with candidate ``row`` chosen in place of :attr:`index`."""
+        if self.candidates is None:
+            raise ValueError("the validation kept no candidates to choose from")
+        return replace(
+            self,
+            index=int(row),
+            action=self.candidates[row].copy(),
+            best_mean=float(self.means[row]),
+            best_std=float(self.stds[row]),
+        )
 
     @property
     def counts(self) -> np.ndarray:
@@ -196,6 +219,7 @@ def validate(
         nan_counts=np.array([int(np.isnan(r).sum()) for r in rewards], dtype=int),
         seed=int(seed),
         rounds=[(int(n), int(r)) for n, r in sizes],
+        candidates=candidates.copy(),
     )
 
 

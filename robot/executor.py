@@ -12,7 +12,6 @@ the poses the objects came to rest in is compared with the plan's expected score
 
 from __future__ import annotations
 
-import itertools
 import math
 import time
 from collections.abc import Callable
@@ -22,93 +21,20 @@ from typing import Any
 import numpy as np
 
 from robot.drivers.base import Driver
-from robot.grasps import filter_pick_place, iter_ranked, sample_grasps, world_parts
-from robot.kinematics import SeededReach
+from robot.execute_config import PERCEPTIONS, ExecuteConfig  # noqa: F401  (re-exported)
 from robot.motion import (
-    HeldObject,
-    Obstacles,
     Planner,
-    mesh_points,
-    plan_pick_and_place,
     plan_retreat,
-    table_box,
 )
 from robot.perception import NoisyPoses, RegisteredPoses, pose_surface_error, scene_camera
+from robot.pick_planning import APPROACH, READY, plan_pick
 from robot.trajectory import GRIPPER_OPEN, STAGES, ObjectMotion, Segment, TimedTrajectory
 from simify_gym.tasks import SettledScene, make_task
 from simify_scene.scene_format import SceneSpec
 
-#: The Panda's ready pose (Franka's: the hand 31 cm in front of the base, 49 cm up), rad.
-#: ManiSkill's rest keyframe holds the hand 62 cm out and 17 cm up, among the objects.
-READY = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
 SHOULDER_HEIGHT = 0.333  # m above the base: where the Panda's reach is measured from
 MIN_REACH = 0.35  # m: picks and places closer to the base (horizontally) are hard to reach
 BASE_CLEARANCE = 0.12  # m between the base and any object's footprint
-PERCEPTIONS = ("exact", "registered")
-APPROACH = 0.08  # m: the pre-grasp and retreat distance along the approach axis
-LIFT = np.array([0.0, 0.0, 0.10, 0.0, 0.0, 0.0, 0.0])  # the planner's lift and hover height
-
-
-@dataclass
-class ExecuteConfig:
-    """How to execute.
-
-    Attributes:
-        speed: Speed factor of every motion (0 < speed <= 1).
-        grasp_samples: Contact samples per object for the grasp sampler.
-        grasps_to_try: Reachable grasps handed to the planner, best first, per object.
-        planning_budget: Seconds the planner may spend on one attempt's grasps (ranking
-            included) before no further grasp is handed to it (a grasp that fails on a
-            straight line costs about 0.1 s, one whose RRT never connects about 1 s).
-        rank_pool: Test at most this many of the best collision-free grasps for reachability
-            (None: all).
-        place_tolerance: An object released farther than this from its goal (m) failed at
-            placement.
-        settle_time: Seconds to let the scene settle after each release (sim).
-        seed: Seed of the grasp sampling (and of the perception noise).
-        perception: Where the executor's object poses (the ones it plans grasps and obstacles
-            from) come from: ``"exact"``, the driver's poses (with ``perception_noise`` if
-            set); ``"registered"``, a depth frame of the driver's scene before each object,
-            registered by ICP (:class:`robot.perception.RegisteredPoses`; for the ``sim``
-            driver, whose poses are the truth). The driver keeps the true poses, and the
-            outcome checks and the score use them.
-        perception_noise: ``(position_std m, rotation_std rad)`` of a Gaussian error added to
-            the exact poses (:class:`robot.perception.NoisyPoses`). None: no error.
-        camera_pose: ``(4, 4)`` world_from_camera of the ``"registered"`` perception's camera;
-            default :func:`robot.perception.scene_camera`, across the table from the arm.
-        grasp_attempts: Tries per object at the grasp stage: an approach stopped by a contact
-            (past ``approach_force`` on the hand) backs out along the approach line, and a
-            grasp that did not lift the object opens the hand; then the executor looks again
-            and plans again without the grasps that failed.
-        approach_force: Contact force (N) on the hand that stops an approach; None: approaches
-            are not guarded.
-    """
-
-    speed: float = 0.5
-    grasp_samples: int = 400
-    grasps_to_try: int = 16
-    planning_budget: float = 4.0
-    rank_pool: int | None = None
-    place_tolerance: float = 0.03
-    settle_time: float = 1.0
-    seed: int = 0
-    perception: str = "exact"
-    perception_noise: tuple[float, float] | None = None
-    camera_pose: np.ndarray | None = None
-    grasp_attempts: int = 2
-    approach_force: float | None = 30.0
-
-    def __post_init__(self) -> None:
-        if int(self.grasp_attempts) != self.grasp_attempts or self.grasp_attempts < 1:
-            raise ValueError(
-                f"grasp_attempts must be a positive integer, got {self.grasp_attempts}"
-            )
-        if self.perception not in PERCEPTIONS:
-            raise ValueError(
-                f"unknown perception {self.perception!r}; valid: {', '.join(PERCEPTIONS)}"
-            )
-        if self.perception != "exact" and self.perception_noise is not None:
-            raise ValueError("perception noise is added to exact poses only (perception='exact')")
 
 
 @dataclass
@@ -255,32 +181,6 @@ def choose_base_pose(scene: SceneSpec, goals: dict[str, np.ndarray]) -> np.ndarr
     return base_pose(best[0], best[1], yaw, scene.table.top_z)
 
 
-def _obstacles(scene: SceneSpec, poses: dict[str, np.ndarray], skip: str) -> tuple[Obstacles, list]:
-    """Planner obstacles (the table, other objects as points) and grasp-filter parts."""
-    points, parts = [], []
-    for obj in scene.objects:
-        if obj.name == skip:
-            continue
-        pose = poses[obj.name]
-        points.append(mesh_points(obj.visual, pose, spacing=0.01))
-        parts += world_parts(obj.convex_parts, pose)
-    cloud = np.concatenate(points) if points else None
-    return Obstacles(boxes=[table_box(scene.table.top_z)], points=cloud), parts
-
-
-def _among(grasp, poses: list[np.ndarray]) -> bool:
-    """Whether ``grasp`` (or its half-turned twin) is one of the object-frame ``poses``."""
-    twin = grasp.flipped().pose
-    return any(
-        np.allclose(grasp.pose, p, atol=1e-9) or np.allclose(twin, p, atol=1e-9) for p in poses
-    )
-
-
-def _held(obj, pose: np.ndarray) -> HeldObject:
-    """The object at ``pose`` as its convex parts (the planner attaches them to the hand)."""
-    return HeldObject(obj.name, tuple(obj.convex_parts), tuple(float(v) for v in pose))
-
-
 class Executor:
     """Executes plans on one driver.
 
@@ -399,70 +299,23 @@ class Executor:
         return outcome, motion, q
 
     def _attempt(self, planner: Planner, name: str, goals: dict, q: np.ndarray, failed: list):
-        cfg = self.config
-        obj = self.scene.object(name)
         t0 = time.perf_counter()
         poses = self._poses()
-        pick, goal = poses[name], goals[name]
-        seen = self._perception_error(name, pick)
+        seen = self._perception_error(name, poses[name])
         if seen is not None:
             seen["seconds"] = time.perf_counter() - t0
-        t0 = time.perf_counter()  # planning time starts once the poses are known
-        obstacles, pick_parts = _obstacles(self.scene, poses, skip=name)
-        place_poses = dict(poses)
-        place_poses[name] = goal
-        _, place_parts = _obstacles(self.scene, place_poses, skip=name)
-        grasps = sample_grasps(
-            obj.visual,
-            num_samples=cfg.grasp_samples,
-            seed=cfg.seed,
-            center_of_mass=obj.center_of_mass,
-        )
-        grasps = [g for g in grasps if not _among(g, failed)]
-        free = filter_pick_place(
-            grasps, pick, pick_parts, goal, place_parts, table_z=self.scene.table.top_z
-        )
-        planner.set_obstacles(obstacles)  # the reachability checks see this object's world
-        reach = SeededReach(planner.ik, READY)
-        ranked = self._rank(free, reach, pick, goal)
-        held_points = mesh_points(obj.visual, pick, spacing=0.01)  # the approach avoids it
-        motion, failure, grasp = None, "no collision-free, reachable grasp", None
-        tried, failures = 0, []
-        t_plan = time.perf_counter()
-        for grasp in itertools.islice(ranked, cfg.grasps_to_try):
-            if tried and time.perf_counter() - t_plan > cfg.planning_budget:
-                failure += f" (then the {cfg.planning_budget:g} s planning budget ran out)"
-                break
-            tried += 1
-            tic = time.perf_counter()
-            result = plan_pick_and_place(
-                planner,
-                q,
-                grasp.world_pose(pick),
-                grasp.world_pose(goal),
-                obstacles,
-                approach=APPROACH,
-                speed=cfg.speed,
-                held_object=_held(obj, pick),
-                held_points=held_points,
-                object_name=name,
-                ik_seeds=[*reach.solutions(4), READY],
-                approach_force=cfg.approach_force,
-                via=READY,
+        # planning time starts once the poses are known
+        found = plan_pick(planner, self.scene, name, poses, goals[name], q, self.config, failed)
+        if found.motion is None:
+            outcome = ObjectOutcome(
+                name, "planning", False, found.failure, found.counts, found.seconds
             )
-            if isinstance(result, ObjectMotion):
-                motion = result
-                break
-            failure = str(result)
-            failures.append(f"{failure} ({time.perf_counter() - tic:.2f} s)")
-        counts = (len(grasps), len(free), tried)
-        planning = time.perf_counter() - t0
-        if motion is None:
-            outcome = ObjectOutcome(name, "planning", False, failure, counts, planning)
         else:
-            outcome, q = self._execute(planner, motion, name, pick, goal, counts, planning)
-        outcome.perception_error, outcome.planning_failures = seen, failures
-        return outcome, motion, q, grasp
+            outcome, q = self._execute(
+                planner, found.motion, name, poses[name], goals[name], found.counts, found.seconds
+            )
+        outcome.perception_error, outcome.planning_failures = seen, found.failures
+        return outcome, found.motion, q, found.grasp
 
     def _execute(self, planner, motion: ObjectMotion, name, pick, goal, counts, planning):
         results = []
@@ -544,18 +397,6 @@ class Executor:
         outcome = self._failed(name, "grasp", reason, counts, planning, results)
         outcome.retry = backed.ok
         return outcome, np.asarray(backed.qpos, dtype=float)
-
-    def _rank(self, free: list, reach: SeededReach, pick: np.ndarray, goal: np.ndarray):
-        """The grasps the arm reaches at the pick, the place and 10 cm above both, best first.
-
-        Lazy: the planner takes them one by one, so the grasps after the first one it can plan
-        for cost no IK. Each IK query is seeded from the nearest pose solved before (see
-        :class:`robot.kinematics.SeededReach`) and stops at its first collision-free solution.
-        """
-        pool = sorted(free, key=lambda g: -g.quality)
-        if self.config.rank_pool is not None:
-            pool = pool[: self.config.rank_pool]
-        return iter_ranked(pool, reach, object_poses=[pick, goal, pick + LIFT, goal + LIFT])
 
     @staticmethod
     def _failed(name, stage, reason, counts, planning, results) -> ObjectOutcome:

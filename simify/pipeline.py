@@ -4,7 +4,7 @@
 into its own folder under the output folder::
 
     OUT/scene/        simify real2sim CAPTURE --out OUT/scene --task TASK [--roles ...]
-    OUT/search/       simify optimize Simify-Scene --scene OUT/scene --out OUT/search
+    OUT/search/       simify optimize Simify-Scene --scene OUT/scene --out OUT/search --executable
     OUT/evaluation/   simify evaluate OUT/search/plan.json --out OUT/evaluation/evaluate.json
     OUT/execution/    simify execute OUT/search/plan.json --driver DRIVER --out OUT/execution
     OUT/pipeline.json what ran with which arguments, and the summary
@@ -56,7 +56,11 @@ class PipelineConfig:
         repeats: Noisy rollouts of the evaluation.
         seed: Seed of the search, the evaluation's noise and the grasp sampling.
         pictures: Pictures of a simulated execution.
-        execute_args: More ``simify execute`` flags (``--host``, ``--base-pose``, ...).
+        executable: The search keeps the best validated candidate the executor can plan
+            (``simify optimize --executable``).
+        base_pose: ``(x, y, yaw)`` where the arm stands (m, m, rad), for the search's check and
+            the execution; None: the executor chooses, beside the objects.
+        execute_args: More ``simify execute`` flags (``--host``, ...).
     """
 
     task: str = "stacking"
@@ -68,6 +72,8 @@ class PipelineConfig:
     repeats: int = 2048
     seed: int = 0
     pictures: bool = True
+    executable: bool = True
+    base_pose: tuple[float, float, float] | None = None
     execute_args: tuple[str, ...] = field(default_factory=tuple)
 
 
@@ -86,11 +92,14 @@ def stage_arguments(capture: Path, out: Path, config: PipelineConfig) -> dict[st
     ):
         if value is not None:
             search += [flag, str(value)]
+    base = [] if config.base_pose is None else ["--base-pose", *map(str, config.base_pose)]
+    if config.executable:
+        search += ["--executable", *base]
     evaluation = ["evaluate", str(plan), "--repeats", str(config.repeats)]
     evaluation += ["--seed", str(12345 + config.seed), "--out"]
     evaluation += [str(out / "evaluation" / "evaluate.json")]
     execution = ["execute", str(plan), "--driver", config.driver, "--out", str(out / "execution")]
-    execution += ["--seed", str(config.seed), *config.execute_args]
+    execution += ["--seed", str(config.seed), *base, *config.execute_args]
     if not config.pictures:
         execution.append("--no-pictures")
     return dict(real2sim=real2sim, search=search, evaluation=evaluation, execution=execution)
@@ -185,6 +194,8 @@ def summarise(out: Path, status: dict[str, str]) -> dict[str, Any]:
     if plan is not None:
         summary["order"] = plan["order"]
         summary["expected_score"] = plan["expected"]["task_score_mean"]
+        if "feasibility" in plan:
+            summary["feasibility"] = plan["feasibility"]
     evaluation = _read_json(out / "evaluation" / "evaluate.json")
     if evaluation is not None:
         summary["evaluated_score"] = evaluation["task_score_mean"]
@@ -215,6 +226,8 @@ def summary_text(summary: dict[str, Any]) -> str:
         lines.append(
             f"  plan: {' -> '.join(summary['order'])}, expected {summary['expected_score']:.1f} %"
         )
+    if "feasibility" in summary:
+        lines.append("  " + _feasibility_text(summary["feasibility"]))
     if "evaluated_score" in summary:
         lines.append(
             f"  evaluated {summary['evaluated_score']:.1f} ± {summary['evaluated_score_std']:.1f} %"
@@ -231,6 +244,22 @@ def summary_text(summary: dict[str, Any]) -> str:
         if summary["not_tried"]:
             lines.append(f"    not tried: {', '.join(summary['not_tried'])}")
     return "\n".join(lines)
+
+
+def _feasibility_text(record: dict[str, Any]) -> str:
+    """The search's executability check in one line."""
+    checked = record["checked"]
+    if not record["ok"]:
+        return (
+            f"executable: none of the {len(checked)} best candidates"
+            f" (the best: {checked[0]['failure']})"
+        )
+    if record["chosen"] == 0:
+        return "executable: the best candidate"
+    return (
+        f"executable: candidate {record['chosen'] + 1} of {len(checked)} checked"
+        f" (the best: {checked[0]['failure']})"
+    )
 
 
 def _load_record(out: Path) -> dict[str, Any]:

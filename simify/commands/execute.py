@@ -35,6 +35,12 @@ def add_parser(sub) -> None:
 def add_arm_arguments(parser) -> None:
     """``--driver``, ``--base-pose`` and ``--host`` (``simify execute``, ``simify run``)."""
     parser.add_argument("--driver", default="sim", choices=DRIVER_NAMES)
+    add_base_pose_argument(parser)
+    parser.add_argument("--host", default=None, help="the arm's address (franka driver)")
+
+
+def add_base_pose_argument(parser) -> None:
+    """``--base-pose X Y YAW`` (execute, run, and optimize's ``--executable`` check)."""
     parser.add_argument(
         "--base-pose",
         type=float,
@@ -43,7 +49,6 @@ def add_arm_arguments(parser) -> None:
         default=None,
         help="robot base on the table (m, m, rad); default: chosen beside the objects",
     )
-    parser.add_argument("--host", default=None, help="the arm's address (franka driver)")
 
 
 def add_perception_arguments(parser) -> None:

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from simify.commands.execute import add_base_pose_argument
 from simify.envs import make_env, processes
 
 
@@ -70,6 +71,20 @@ def add_parser(sub) -> None:
         help="rounds of successive halving, each keeping the best quarter; 1 is the"
         f" paper's validation ({_defaults('validation_rounds')})",
     )
+    opt.add_argument(
+        "--executable",
+        action="store_true",
+        help="keep the best validated candidate the executor can plan (grasps, IK, paths:"
+        " robot.feasibility), checking them best first",
+    )
+    opt.add_argument(
+        "--executable-checks",
+        type=int,
+        default=8,
+        metavar="N",
+        help="with --executable: candidates checked at most (default 8; about 1-10 s each)",
+    )
+    add_base_pose_argument(opt)  # where the arm stands, for --executable
     opt.add_argument("--seed", type=int, default=0)
     opt.add_argument("--out", default=None, help="results folder (default results/ENV_ID)")
     opt.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
@@ -218,6 +233,12 @@ def cmd_optimize(args) -> int:
             "simify: --validation-candidates, --validation-repeats and --validation-rounds"
             " must be >= 1"
         )
+    if args.executable_checks < 1:
+        raise SystemExit("simify: --executable-checks must be >= 1")
+    if args.executable and args.no_validation:
+        raise SystemExit(
+            "simify: --executable chooses among validated candidates; drop --no-validation"
+        )
     if args.num_envs < 2 or args.generations < 1:
         raise SystemExit("simify: --num-envs must be >= 2 and --generations >= 1")
     if args.optimizer not in optim.OPTIMIZERS:
@@ -283,8 +304,13 @@ def _optimize(args, env, evaluator, out: Path, start: float) -> int:
         # A checkpoint of another run (seed, optimizer, population) is refused, not mixed in.
         print(f"simify: cannot resume: {exc}", file=sys.stderr)
         return 2
-    info = _noise_free_rollout(env, result.best_action, args.seed)
-    plan = _make_plan(args, env, optimizer, result, info, _timings(out, start))
+    if args.executable:
+        result, plan = _executable(args, env, optimizer, result, _timings(out, start))
+    info = _noise_free_rollout(env, result.best_action[None], args.seed)
+    goals = info["goal_poses"].numpy()[0]
+    if not args.executable:
+        plan = _make_plan(args, env, optimizer, result, goals, _timings(out, start))
+    plan["timings"]["total_s"] = round(time.perf_counter() - start, 2)
     write_plan(out / "plan.json", plan)
     _draw_arrangement(args.env_id, env, info, out / "arrangement.png")
     print(
@@ -311,18 +337,63 @@ def _make_optimizer(args, env):
     )
 
 
-def _noise_free_rollout(env, action: np.ndarray, seed: int) -> dict:
-    """One noise-free rollout of the winner: the settled picture and the resolved goals."""
+def _executable(args, env, optimizer, result, timings: dict):
+    """The run's result and plan with the best candidate the executor can plan chosen."""
+    import dataclasses
+
+    from simify import executable_choice
+
+    def plans(candidates) -> list[dict]:
+        actions = np.stack([c.action for c in candidates])
+        goals = _noise_free_rollout(env, actions, args.seed)["goal_poses"].numpy()
+        return [
+            _make_plan(args, env, optimizer, _with(result, c), g, timings)
+            for c, g in zip(candidates, goals)
+        ]
+
+    def scores(candidate) -> tuple[float, int]:
+        rewards = candidate.best_rewards
+        return float(env.task.rollout_scores(rewards).mean()), int(rewards.size)
+
+    def _with(result, candidate):
+        return dataclasses.replace(
+            result, best_action=candidate.action, best_reward=candidate.best_mean,
+            reward_std=candidate.best_std, validation=candidate,
+        )  # fmt: skip
+
+    from robot.executor import base_pose
+
+    base = None
+    if args.base_pose is not None:
+        base = base_pose(*args.base_pose, z=env.scene_spec.table.top_z)
+    log = None if args.quiet else print
+    # one batched rollout gives every checked plan its goals
+    max_checks = min(args.executable_checks, env.num_envs)
+    chosen, plan, record = executable_choice.choose_executable(
+        env.scene_spec, result.validation, plans, scores, max_checks=max_checks,
+        base_pose=base, log=log,
+    )  # fmt: skip
+    plan["feasibility"] = record
+    return _with(result, chosen), plan
+
+
+def _noise_free_rollout(env, actions: np.ndarray, seed: int) -> dict:
+    """One noise-free rollout of ``actions`` ``(k <= num_envs, dim)``, row ``i`` in copy
+    ``i``: the settled picture and the resolved goals of each.
+    """
     noise = env.placement_noise, env.rotation_noise
     env.placement_noise = env.rotation_noise = 0.0
     env.reset(seed=seed)
-    _, _, _, _, info = env.step(np.repeat(action[None], env.num_envs, axis=0))
+    rows = np.arange(env.num_envs) % len(actions)
+    _, _, _, _, info = env.step(np.asarray(actions)[rows])
     env.placement_noise, env.rotation_noise = noise
     return info
 
 
-def _make_plan(args, env, optimizer, result, info: dict, timings: dict) -> dict:
-    """The plan of a finished run: its winner, expectation, optimizer and validation."""
+def _make_plan(args, env, optimizer, result, goals: np.ndarray, timings: dict) -> dict:
+    """The plan of a finished run: its winner (whose resolved goal poses are ``goals``),
+    expectation, optimizer and validation.
+    """
     from simify_gym.plans import make_plan
 
     if result.validation is not None:
@@ -355,8 +426,8 @@ def _make_plan(args, env, optimizer, result, info: dict, timings: dict) -> dict:
             "rounds": [list(r) for r in result.validation.rounds],
         },
         seed=args.seed,
-        timings=timings,
-        goal_poses=info["goal_poses"].numpy()[0],
+        timings=dict(timings),
+        goal_poses=goals,
     )
 
 

@@ -31,19 +31,25 @@ def add_parser(sub) -> None:
     cmd.add_argument("--repeats", type=int, default=2048, help="noisy rollouts of the evaluation")
     cmd.add_argument("--seed", type=int, default=0)
     cmd.add_argument("--no-pictures", action="store_true", help="no pictures of the execution")
+    cmd.add_argument(
+        "--no-executable-check",
+        action="store_true",
+        help="keep the validation's best candidate even where the executor cannot plan it"
+        " (default: the best one it can plan, simify optimize --executable)",
+    )
     add_arm_arguments(cmd)
     cmd.set_defaults(func=cmd_run)
 
 
 def cmd_run(args) -> int:
-    """Run the pipeline; a failed stage exits 2 and names itself, keeping what came before."""
+    """Run the pipeline; a failed stage exits 2 and names itself, keeping what came before; an
+    execution that placed fewer objects than planned exits 1.
+    """
     from simify.pipeline import PipelineConfig, PipelineError, run_pipeline
 
     extra: list[str] = []
     if args.host is not None:
         extra += ["--host", args.host]
-    if args.base_pose is not None:
-        extra += ["--base-pose", *map(str, args.base_pose)]
     config = PipelineConfig(
         task=args.task,
         roles=args.roles,
@@ -54,6 +60,8 @@ def cmd_run(args) -> int:
         repeats=args.repeats,
         seed=args.seed,
         pictures=not args.no_pictures,
+        executable=not args.no_executable_check,
+        base_pose=None if args.base_pose is None else tuple(args.base_pose),
         execute_args=tuple(extra),
     )
     try:
@@ -61,4 +69,6 @@ def cmd_run(args) -> int:
     except PipelineError as exc:
         print(f"simify run: error: {exc}", file=sys.stderr)
         return 2
+    if "failed" in summary["stages"].values():
+        return 2  # the execution stage refused its input (the stage printed why)
     return 0 if not (summary.get("failures") or summary.get("not_tried")) else 1

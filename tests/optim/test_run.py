@@ -266,6 +266,22 @@ def test_validation_chooses_among_the_last_round_only():
     assert result.means[2] == pytest.approx(0.7) and result.means[2] > result.means[:2].max()
     assert result.index == 0 and result.counts[0] == 10
     assert result.best_mean == pytest.approx((2 * 0.9 + 8 * -0.1) / 10)
+    # next best: the other finalist, then the dropped ones by their means (0.7 first)
+    assert result.preference().tolist() == [0, 1, 2, 3, 4, 5, 6, 7]
+    second = result.chosen(1)
+    assert second.index == 1 and second.best_mean == pytest.approx(result.means[1])
+    np.testing.assert_array_equal(second.action, candidates[1])
+    np.testing.assert_array_equal(second.best_rewards, result.rewards[1])
+    assert result.index == 0  # the original is unchanged
+
+
+def test_validation_preference_of_one_round_is_by_mean():
+    env = HeteroEnv(num_envs=8, dim=2)
+    candidates = np.array([[0.0, 1.0], [0.5, -1.0], [0.3, -1.0]])
+    result = validate(env, candidates, repeats=8, seed=3)
+    order = result.preference()
+    assert order[0] == result.index == 1
+    assert np.all(np.diff(result.means[order]) <= 0)
 
 
 def test_validation_rounds_choose_better_than_one_round_at_the_same_budget():

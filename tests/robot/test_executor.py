@@ -389,7 +389,7 @@ def test_a_contact_on_the_way_down_releases_there(tmp_path):
 def test_grasps_stop_when_the_planning_budget_is_spent(tmp_path, monkeypatch):
     import time
 
-    import robot.executor as executor_module
+    import robot.pick_planning as pick_planning
     from robot.executor import ExecuteConfig
     from robot.planning import PlanningFailure
 
@@ -397,7 +397,7 @@ def test_grasps_stop_when_the_planning_budget_is_spent(tmp_path, monkeypatch):
         time.sleep(0.05)
         return PlanningFailure("RRTConnect found no collision-free path", "approach")
 
-    monkeypatch.setattr(executor_module, "plan_pick_and_place", slow_failure)
+    monkeypatch.setattr(pick_planning, "plan_pick_and_place", slow_failure)
     scene = box_scene(tmp_path)
     driver = make_driver("dry-run", path=tmp_path / "traj.json")
     config = ExecuteConfig(planning_budget=0.12, grasps_to_try=16)

@@ -111,3 +111,57 @@ def test_a_missing_capture_is_named(tmp_path):
     with pytest.raises(PipelineError, match="not a folder"):
         run_pipeline(tmp_path / "nothing", tmp_path / "job", QUICK, log=None)
     assert not (tmp_path / "job").exists()
+
+
+def test_the_search_checks_that_the_arm_can_carry_its_plan_out(job):
+    out, summary = job
+    record = summary["feasibility"]
+    assert record == json.loads((out / "search" / "plan.json").read_text())["feasibility"]
+    assert record["checked"] and 0 <= record["chosen"] < len(record["checked"])
+    assert "executable:" in summary_text(summary)
+
+
+def test_an_arm_that_reaches_nothing_fails_at_planning_and_keeps_the_rest(job, capture, tmp_path):
+    done, _ = job
+    out = tmp_path / "far"
+    shutil.copytree(done / "scene", out / "scene")  # real2sim's output, reused
+    scene = (out / "scene" / "scene.json").read_bytes()
+    far = (1.6, 0.0, 3.14159)  # 1.6 m from the objects: beyond the Panda's 0.85 m reach
+    summary = run_pipeline(capture, out, PipelineConfig(**{**QUICK.__dict__, "base_pose": far}),
+                           log=None)  # fmt: skip
+    assert summary["stages"] == {"real2sim": "reused", "search": "done", "evaluation": "done",
+                                 "execution": "done"}  # fmt: skip
+    # the search found no candidate the arm can carry out, and says so
+    assert summary["feasibility"]["ok"] is False
+    assert all(not c["ok"] for c in summary["feasibility"]["checked"])
+    first, *rest = summary["order"]
+    assert summary["failures"][first]["stage"] == "planning"
+    assert summary["not_tried"] == rest and summary["placed"] == []
+    text = summary_text(summary)
+    assert "executable: none of the" in text and f"{first}: failed at planning" in text
+    assert (out / "scene" / "scene.json").read_bytes() == scene
+
+
+def test_a_plan_the_executor_refuses_fails_the_execution_stage_and_keeps_the_rest(
+    job, capture, tmp_path, capsys
+):
+    done, _ = job
+    out = tmp_path / "job"
+    shutil.copytree(done, out)
+    (out / "pipeline.json").unlink()  # its arguments name the other folder
+    shutil.rmtree(out / "execution")
+    plan_file = out / "search" / "plan.json"
+    plan = json.loads(plan_file.read_text())
+    plan["scene"]["sha256"] = "0" * 64  # as if made for another scene
+    plan_file.write_text(json.dumps(plan))
+    kept = {p: (out / p).read_bytes() for p in ("scene/scene.json", "search/plan.json",
+                                               "evaluation/evaluate.json")}  # fmt: skip
+    argv = ["run", str(capture), "--out", str(out), "--num-envs", "16", "--generations", "2",
+            "--validation-candidates", "4", "--repeats", "32", "--no-pictures"]  # fmt: skip
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "simify execute: error:" in err and "sha256" in err
+    record = json.loads((out / "pipeline.json").read_text())
+    assert record["stages"]["execution"]["status"] == "failed"
+    assert not (out / "execution" / "execution.json").exists()
+    assert {p: (out / p).read_bytes() for p in kept} == kept

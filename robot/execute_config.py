@@ -1,0 +1,71 @@
+"""How the executor executes: speeds, the grasp budget, tolerances, where poses come from."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+PERCEPTIONS = ("exact", "registered")
+
+
+@dataclass
+class ExecuteConfig:
+    """How to execute.
+
+    Attributes:
+        speed: Speed factor of every motion (0 < speed <= 1).
+        grasp_samples: Contact samples per object for the grasp sampler.
+        grasps_to_try: Reachable grasps handed to the planner, best first, per object.
+        planning_budget: Seconds the planner may spend on one attempt's grasps (ranking
+            included) before no further grasp is handed to it (a grasp that fails on a
+            straight line costs about 0.1 s, one whose RRT never connects about 1 s).
+        rank_pool: Test at most this many of the best collision-free grasps for reachability
+            (None: all).
+        place_tolerance: An object released farther than this from its goal (m) failed at
+            placement.
+        settle_time: Seconds to let the scene settle after each release (sim).
+        seed: Seed of the grasp sampling (and of the perception noise).
+        perception: Where the executor's object poses (the ones it plans grasps and obstacles
+            from) come from: ``"exact"``, the driver's poses (with ``perception_noise`` if
+            set); ``"registered"``, a depth frame of the driver's scene before each object,
+            registered by ICP (:class:`robot.perception.RegisteredPoses`; for the ``sim``
+            driver, whose poses are the truth). The driver keeps the true poses, and the
+            outcome checks and the score use them.
+        perception_noise: ``(position_std m, rotation_std rad)`` of a Gaussian error added to
+            the exact poses (:class:`robot.perception.NoisyPoses`). None: no error.
+        camera_pose: ``(4, 4)`` world_from_camera of the ``"registered"`` perception's camera;
+            default :func:`robot.perception.scene_camera`, across the table from the arm.
+        grasp_attempts: Tries per object at the grasp stage: an approach stopped by a contact
+            (past ``approach_force`` on the hand) backs out along the approach line, and a
+            grasp that did not lift the object opens the hand; then the executor looks again
+            and plans again without the grasps that failed.
+        approach_force: Contact force (N) on the hand that stops an approach; None: approaches
+            are not guarded.
+    """
+
+    speed: float = 0.5
+    grasp_samples: int = 400
+    grasps_to_try: int = 16
+    planning_budget: float = 4.0
+    rank_pool: int | None = None
+    place_tolerance: float = 0.03
+    settle_time: float = 1.0
+    seed: int = 0
+    perception: str = "exact"
+    perception_noise: tuple[float, float] | None = None
+    camera_pose: np.ndarray | None = None
+    grasp_attempts: int = 2
+    approach_force: float | None = 30.0
+
+    def __post_init__(self) -> None:
+        if int(self.grasp_attempts) != self.grasp_attempts or self.grasp_attempts < 1:
+            raise ValueError(
+                f"grasp_attempts must be a positive integer, got {self.grasp_attempts}"
+            )
+        if self.perception not in PERCEPTIONS:
+            raise ValueError(
+                f"unknown perception {self.perception!r}; valid: {', '.join(PERCEPTIONS)}"
+            )
+        if self.perception != "exact" and self.perception_noise is not None:
+            raise ValueError("perception noise is added to exact poses only (perception='exact')")

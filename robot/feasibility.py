@@ -1,0 +1,95 @@
+"""Can the executor carry a plan out? Plan every pick-and-place of it without moving anything.
+
+The search scores an arrangement by its physics alone; an arm may still find no grasp, no IK
+or no way out for it (the paper names kinematic feasibility as its main limitation).
+:func:`check_plan` runs the executor's own planning (:func:`robot.pick_planning.plan_pick`) for
+each object in the plan's order, in the world the executor would see if every earlier object
+came to rest at its goal: the same grasps, reachability ranking, collision world and motion
+planner, from the same ready pose and base pose.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from robot.execute_config import ExecuteConfig
+from robot.executor import choose_base_pose, goal_poses
+from robot.motion import Planner
+from robot.pick_planning import READY, plan_pick
+from simify_scene.scene_format import SceneSpec
+
+
+@dataclass
+class Feasibility:
+    """The outcome of :func:`check_plan`.
+
+    Attributes:
+        ok: Every object of the plan was planned.
+        objects: Per object in order, until the first that failed: ``name``, ``ok``,
+            ``reason`` (why it failed: the planner's stage and reason), ``grasps`` (sampled /
+            free / tried) and ``seconds``.
+        seconds: Wall time of the check.
+    """
+
+    ok: bool
+    objects: list[dict[str, Any]] = field(default_factory=list)
+    seconds: float = 0.0
+
+    @property
+    def failure(self) -> str:
+        """``"<object>: <reason>"`` of the object that failed; empty when feasible."""
+        bad = [o for o in self.objects if not o["ok"]]
+        return f"{bad[0]['name']}: {bad[0]['reason']}" if bad else ""
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-friendly copy."""
+        return {"ok": self.ok, "objects": self.objects, "seconds": self.seconds}
+
+
+def check_plan(
+    scene: SceneSpec,
+    plan: dict[str, Any],
+    *,
+    base_pose: np.ndarray | None = None,
+    config: ExecuteConfig | None = None,
+) -> Feasibility:
+    """Plan every pick-and-place of ``plan`` as the executor would, moving nothing.
+
+    Args:
+        scene: The plan's scene; objects start at their initial poses.
+        plan: A ``simify-plan/1`` dict (its ``order`` and goal poses are read).
+        base_pose: The robot base pose; default :func:`robot.executor.choose_base_pose`.
+        config: The executor's settings (grasp samples, budget, speed); default its defaults.
+
+    Returns:
+        The :class:`Feasibility`: the first object that cannot be planned, or none.
+    """
+    start = time.perf_counter()
+    config = config or ExecuteConfig()
+    goals = goal_poses(plan)
+    try:
+        base = base_pose if base_pose is not None else choose_base_pose(scene, goals)
+    except ValueError as exc:
+        return Feasibility(False, [{"name": "base", "ok": False, "reason": str(exc)}])
+    planner = Planner(base)
+    poses = {o.name: o.initial_pose.as_array() for o in scene.objects}
+    q = READY.copy()
+    out = Feasibility(True)
+    for name in plan["order"]:
+        found = plan_pick(planner, scene, name, poses, goals[name], q, config)
+        ok = found.motion is not None
+        out.objects.append(
+            {"name": name, "ok": ok, "reason": found.failure, "grasps": list(found.counts),
+             "seconds": found.seconds}
+        )  # fmt: skip
+        if not ok:
+            out.ok = False
+            break
+        poses[name] = goals[name]  # as if it came to rest where it was released
+        q = found.motion.segments[-1].trajectory.qpos[-1]
+    out.seconds = time.perf_counter() - start
+    return out

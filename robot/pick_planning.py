@@ -1,0 +1,159 @@
+"""Plan one object's pick-and-place in a world of perceived poses: grasps, ranking, motion.
+
+What the executor does for each object before it moves anything, and what the feasibility check
+(:mod:`robot.feasibility`) does for every object of a candidate plan without moving anything:
+sample antipodal grasps on the object's complete mesh, keep those free of collisions at the pick
+and at the place, rank them by reachability (IK at the pick, the place and above both), and plan
+the eight segments for the best ones until one plans or the budget is spent.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from robot.execute_config import ExecuteConfig
+from robot.grasps import Grasp, filter_pick_place, iter_ranked, sample_grasps, world_parts
+from robot.kinematics import SeededReach
+from robot.motion import (
+    HeldObject,
+    Obstacles,
+    Planner,
+    mesh_points,
+    plan_pick_and_place,
+    table_box,
+)
+from robot.trajectory import ObjectMotion
+from simify_scene.scene_format import SceneSpec
+
+#: The Panda's ready pose (Franka's: the hand 31 cm in front of the base, 49 cm up), rad.
+#: ManiSkill's rest keyframe holds the hand 62 cm out and 17 cm up, among the objects.
+READY = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
+APPROACH = 0.08  # m: the pre-grasp and retreat distance along the approach axis
+LIFT = np.array([0.0, 0.0, 0.10, 0.0, 0.0, 0.0, 0.0])  # the planner's lift and hover height
+#: What :attr:`PickPlan.failure` says when no grasp is free and reachable.
+NO_GRASP = "no collision-free, reachable grasp"
+
+
+@dataclass
+class PickPlan:
+    """The outcome of :func:`plan_pick`.
+
+    Attributes:
+        motion: The planned motion, or None.
+        failure: Why there is none (empty when planned).
+        grasp: The grasp planned (or the last one tried), or None.
+        counts: Grasps sampled / collision-free / tried by the planner.
+        failures: Each tried grasp's failure, with its planning time.
+        seconds: Wall time, grasp sampling included.
+    """
+
+    motion: ObjectMotion | None
+    failure: str
+    grasp: Grasp | None
+    counts: tuple[int, int, int]
+    failures: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+
+
+def object_obstacles(
+    scene: SceneSpec, poses: dict[str, np.ndarray], skip: str
+) -> tuple[Obstacles, list]:
+    """Planner obstacles (the table, the other objects as points) and grasp-filter parts."""
+    points, parts = [], []
+    for obj in scene.objects:
+        if obj.name == skip:
+            continue
+        pose = poses[obj.name]
+        points.append(mesh_points(obj.visual, pose, spacing=0.01))
+        parts += world_parts(obj.convex_parts, pose)
+    cloud = np.concatenate(points) if points else None
+    return Obstacles(boxes=[table_box(scene.table.top_z)], points=cloud), parts
+
+
+def _among(grasp: Grasp, poses: Sequence[np.ndarray]) -> bool:
+    """Whether ``grasp`` (or its half-turned twin) is one of the object-frame ``poses``."""
+    twin = grasp.flipped().pose
+    return any(
+        np.allclose(grasp.pose, p, atol=1e-9) or np.allclose(twin, p, atol=1e-9) for p in poses
+    )
+
+
+def _ranked(free: list, reach: SeededReach, pick, goal, rank_pool: int | None):
+    """The grasps the arm reaches at the pick, the place and 10 cm above both, best first.
+
+    Lazy: the planner takes them one by one, so the grasps after the first one it can plan
+    for cost no IK. Each IK query is seeded from the nearest pose solved before (see
+    :class:`robot.kinematics.SeededReach`) and stops at its first collision-free solution.
+    """
+    pool = sorted(free, key=lambda g: -g.quality)
+    if rank_pool is not None:
+        pool = pool[:rank_pool]
+    return iter_ranked(pool, reach, object_poses=[pick, goal, pick + LIFT, goal + LIFT])
+
+
+def plan_pick(
+    planner: Planner,
+    scene: SceneSpec,
+    name: str,
+    poses: dict[str, np.ndarray],
+    goal: np.ndarray,
+    q: np.ndarray,
+    config: ExecuteConfig,
+    failed: Sequence[np.ndarray] = (),
+) -> PickPlan:
+    """Plan the pick-and-place of object ``name`` from ``poses[name]`` to ``goal``.
+
+    Args:
+        planner: The robot (its world is replaced).
+        scene: The scene (meshes, convex parts, the table).
+        name: The object to move.
+        poses: ``(7,)`` world pose of every object of the scene, as perceived now.
+        goal: ``(7,)`` the object's pose at the release.
+        q: ``(7,)`` where the arm is.
+        config: Grasp samples, budget, speed.
+        failed: Object-frame grasp poses that failed before (left out).
+    """
+    t0 = time.perf_counter()
+    obj = scene.object(name)
+    pick = poses[name]
+    obstacles, pick_parts = object_obstacles(scene, poses, skip=name)
+    _, place_parts = object_obstacles(scene, {**poses, name: goal}, skip=name)
+    grasps = sample_grasps(
+        obj.visual,
+        num_samples=config.grasp_samples,
+        seed=config.seed,
+        center_of_mass=obj.center_of_mass,
+    )
+    grasps = [g for g in grasps if not _among(g, failed)]
+    free = filter_pick_place(grasps, pick, pick_parts, goal, place_parts, table_z=scene.table.top_z)
+    planner.set_obstacles(obstacles)  # the reachability checks see this object's world
+    reach = SeededReach(planner.ik, READY)
+    ranked = _ranked(free, reach, pick, goal, config.rank_pool)
+    out = PickPlan(None, NO_GRASP, None, (len(grasps), len(free), 0))
+    held = HeldObject(obj.name, tuple(obj.convex_parts), tuple(float(v) for v in pick))
+    held_points = mesh_points(obj.visual, pick, spacing=0.01)  # the approach avoids it
+    t_plan = time.perf_counter()
+    for tried, grasp in enumerate(itertools.islice(ranked, config.grasps_to_try), 1):
+        if tried > 1 and time.perf_counter() - t_plan > config.planning_budget:
+            out.failure += f" (then the {config.planning_budget:g} s planning budget ran out)"
+            break
+        tic = time.perf_counter()
+        out.grasp, out.counts = grasp, (len(grasps), len(free), tried)
+        result = plan_pick_and_place(
+            planner, q, grasp.world_pose(pick), grasp.world_pose(goal), obstacles,
+            approach=APPROACH, speed=config.speed, held_object=held, held_points=held_points,
+            object_name=name, ik_seeds=[*reach.solutions(4), READY],
+            approach_force=config.approach_force, via=READY,
+        )  # fmt: skip
+        if isinstance(result, ObjectMotion):
+            out.motion, out.failure = result, ""
+            break
+        out.failure = str(result)
+        out.failures.append(f"{out.failure} ({time.perf_counter() - tic:.2f} s)")
+    out.seconds = time.perf_counter() - t0
+    return out

@@ -1,0 +1,73 @@
+"""The best validated candidate an arm can carry out (``simify optimize --executable``).
+
+The search ranks arrangements by their physics alone. This stage takes the validation's
+candidates best first (:meth:`optim.validation.ValidationResult.preference`) and checks each with
+the executor's own planning (:func:`robot.feasibility.check_plan`: grasps, IK, collision-free
+paths and a way out after every release, object after object in the plan's order); the first
+that plans wins. Where none of the candidates checked plans, the validation's own choice stays
+and the plan says so.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from optim.validation import ValidationResult
+from simify_scene.scene_format import SceneSpec
+
+#: Candidates checked at most, best first (a check costs about 1-10 s).
+MAX_CHECKS = 8
+
+
+def choose_executable(
+    scene: SceneSpec,
+    validation: ValidationResult,
+    plans: Callable[[Sequence[ValidationResult]], list[dict[str, Any]]],
+    scores: Callable[[ValidationResult], tuple[float, int]],
+    *,
+    max_checks: int = MAX_CHECKS,
+    check_all: bool = False,
+    base_pose=None,
+    log: Callable[[str], None] | None = print,
+) -> tuple[ValidationResult, dict[str, Any], dict[str, Any]]:
+    """The first of the validation's best candidates whose plan the executor can plan.
+
+    Args:
+        scene: The scene searched.
+        validation: The validation of the search.
+        plans: The plan of each of a list of candidates (one batched call).
+        scores: A candidate's mean task score (%) and the rollouts behind it.
+        max_checks: Candidates checked at most.
+        check_all: Check all ``max_checks`` candidates, not only up to the first that plans
+            (to measure what share plans); the first that plans is still chosen.
+        base_pose: The robot base pose; default the executor's choice per plan.
+        log: Progress lines (None: quiet).
+
+    Returns:
+        The chosen candidate (the validation with its row chosen), its plan, and the plan's
+        ``feasibility`` record (schema: ``simify-plan/1``).
+    """
+    from robot.feasibility import check_plan
+
+    say = log or (lambda _: None)
+    rows = validation.preference()[: max(1, int(max_checks))]
+    candidates = [validation.chosen(int(row)) for row in rows]
+    checked, made, first = [], plans(candidates), None
+    for rank, (candidate, plan) in enumerate(zip(candidates, made)):
+        found = check_plan(scene, plan, base_pose=base_pose)
+        score, rollouts = scores(candidate)
+        checked.append(
+            {"rank": rank, "task_score_mean": score, "rollouts": rollouts, "ok": found.ok,
+             "failure": found.failure, "seconds": round(found.seconds, 2)}
+        )  # fmt: skip
+        verdict = "executable" if found.ok else f"not executable ({found.failure})"
+        say(f"candidate {rank} ({score:.1f} %): {verdict} [{found.seconds:.1f} s]")
+        if found.ok and first is None:
+            first = rank
+            if not check_all:
+                break
+    if first is None:
+        say(f"none of the {len(checked)} best candidates is executable: keeping the best")
+        return candidates[0], made[0], {"ok": False, "chosen": 0, "checked": checked}
+    return candidates[first], made[first], {"ok": True, "chosen": first, "checked": checked}
