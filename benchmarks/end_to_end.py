@@ -11,7 +11,7 @@ This is the first part of issue 15's end-to-end benchmark. Not here yet: scoring
 the execution in the ground-truth world (here both happen in the reconstructed scene), the
 ``tsdf`` and ``oracle`` completions, reconstruction F1 per object, more layouts per task.
 
-    python benchmarks/end_to_end.py [--quick] [--out benchmarks/results/end_to_end.json]
+    python benchmarks/end_to_end.py [--quick] [--layouts 0 1 2] [--out docs/results/end_to_end.json]
 """
 
 from __future__ import annotations
@@ -29,16 +29,27 @@ from real2sim.ycb_scenes import build_scene, orbit_camera, render_scene
 from simify.pipeline import PipelineConfig, run_pipeline, summary_text
 from simify_scene.files import atomic_write_text
 
-RESULTS = Path(__file__).resolve().parent / "results"
+RESULTS = Path(__file__).resolve().parent.parent / "docs" / "results"
 
-#: Layouts per task: (YCB name, x, y, yaw in degrees). Graspable by the Panda's 8 cm hand.
+#: Layouts per task: (YCB name, x, y, yaw in degrees). Graspable by the Panda's 8 cm hand;
+#: boxes turned so that two faces show.
 LAYOUTS = {
     "stacking": [
         [
             ("004_sugar_box", -0.14, 0.0, 40),
             ("005_tomato_soup_can", 0.0, 0.05, 0),
             ("010_potted_meat_can", 0.14, 0.0, 20),
-        ],  # fmt: skip
+        ],
+        [
+            ("061_foam_brick", -0.14, 0.0, 30),
+            ("065-a_cups", 0.0, 0.06, 0),
+            ("009_gelatin_box", 0.14, 0.0, 55),
+        ],
+        [
+            ("006_mustard_bottle", -0.14, 0.0, 25),
+            ("010_potted_meat_can", 0.0, 0.06, 70),
+            ("005_tomato_soup_can", 0.14, 0.0, 0),
+        ],
     ],
 }
 
@@ -80,6 +91,7 @@ def main() -> None:
     parser.add_argument("--driver", default="sim", choices=["sim", "dry-run"])
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--keep", default=None, help="keep the jobs' folders here")
+    parser.add_argument("--layouts", type=int, nargs="+", default=None, help="default: all")
     parser.add_argument("--out", default=str(RESULTS / "end_to_end.json"))
     args = parser.parse_args()
     config = PipelineConfig(task="stacking", driver=args.driver, seed=args.seed, pictures=False)
@@ -92,6 +104,8 @@ def main() -> None:
     rows = []
     for task, layouts in LAYOUTS.items():
         for i, layout in enumerate(layouts):
+            if args.layouts is not None and i not in args.layouts:
+                continue
             rows.append(run_layout(task, layout, root / f"{task}_{i}", config, args.seed))
             print(summary_text(rows[-1]["summary"]), flush=True)
     atomic_write_text(args.out, json.dumps({"quick": args.quick, "rows": rows}, indent=2) + "\n")
