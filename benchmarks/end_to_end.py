@@ -7,9 +7,11 @@ sensor model, and ``simify run`` (:func:`simify.pipeline.run_pipeline`) takes it
 project's segmenter (not the renderer's masks), the default completion, the task's search config,
 the evaluation and a simulated execution.
 
-This is the first part of issue 15's end-to-end benchmark. Not here yet: scoring the plan and
-the execution in the ground-truth world (here both happen in the reconstructed scene), the
-``tsdf`` and ``oracle`` completions, reconstruction F1 per object, more layouts per task.
+This is the first part of issue 15's end-to-end benchmark: three Stacking layouts, the search
+with its feasibility stage (``simify run``'s default). Not here yet: scoring the plan and the
+execution in the ground-truth world (here both happen in the reconstructed scene), the
+``tsdf`` and ``oracle`` completions, reconstruction F1 per object, Cantilever and Dominoes
+layouts (their static supports and targets need ``--roles``).
 
     python benchmarks/end_to_end.py [--quick] [--layouts 0 1 2] [--out docs/results/end_to_end.json]
 """

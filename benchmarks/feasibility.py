@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from robot.drivers import make_driver
-from robot.executor import Executor
+from robot.executor import Executor, base_pose
 from simify import executable_choice
 from simify.cli import main as simify
 from simify_gym.builtin import builtin_scene_dir
@@ -71,7 +71,10 @@ def search(task: str, seed: int, checks: int, generations: int | None, out: Path
 def execute(task: str, plan: dict) -> dict:
     """One execution of ``plan`` by the sim driver: placed objects, executed score."""
     scene = load_scene(builtin_scene_dir(task))
-    report = Executor(scene, make_driver("sim"), log=None).run(plan)
+    base = plan.get("feasibility", {}).get("base_pose")  # as simify execute stands the arm
+    if base is not None:
+        base = base_pose(*base, z=scene.table.top_z)
+    report = Executor(scene, make_driver("sim"), base, log=None).run(plan)
     return {
         "expected": float(plan["expected"]["task_score_mean"]),
         "placed": sum(o.ok for o in report.objects),

@@ -117,6 +117,36 @@ def _check_roles(task: str, given: list[str], source: str) -> None:
         raise Real2SimError(source, "roles", "no movable object left to arrange")
 
 
+#: Room kept between a tower's footprint and any object still standing (m): the Panda's hand,
+#: 8 cm open and 20 cm wide, places the tower's objects beside the ones not yet moved.
+TOWER_CLEARANCE = 0.06
+#: How far from the objects' centre a tower may stand (m): the table reaches 15 cm past them.
+TOWER_RANGE = 0.3
+
+
+def tower_spot(objects: list[TaskObject]) -> tuple[float, float]:
+    """Where a tower of the movable objects stands: the free spot nearest their centre.
+
+    A tower built where an object still stands cannot be built by an arm: its first object
+    would go down onto that one (the centre of three objects in a row is the middle one's
+    place). The spot keeps :data:`TOWER_CLEARANCE` between the tower's footprint (a disc of half
+    the largest movable object's extent: any of them may lie on its side) and every object's
+    footprint disc; it is searched on rings around the centre, out to :data:`TOWER_RANGE`.
+    Where no spot is free, the centre.
+    """
+    movable = [o for o in objects if o.role == "movable"]
+    centre = np.mean([o.mesh.bounds.mean(axis=0)[:2] for o in movable], axis=0)
+    tower = max(float(o.mesh.extents.max()) for o in movable) / 2
+    discs = [(o.mesh.bounds.mean(axis=0)[:2], float(np.linalg.norm(o.mesh.extents[:2])) / 2)
+             for o in objects]  # fmt: skip
+    for radius in np.arange(0.0, TOWER_RANGE + 1e-9, 0.01):
+        for angle in np.linspace(-np.pi, np.pi, 72, endpoint=False):
+            xy = centre + radius * np.array([np.cos(angle), np.sin(angle)])
+            if all(np.linalg.norm(xy - c) >= tower + r + TOWER_CLEARANCE for c, r in discs):
+                return float(xy[0]), float(xy[1])
+    return float(centre[0]), float(centre[1])
+
+
 @dataclass
 class TaskObject:
     """What the task defaults need to know of an object: its role and world-frame mesh."""
@@ -143,9 +173,9 @@ def default_task(task: str, objects: list[TaskObject], roles: Roles | None = Non
     _check_roles(task, [o.role for o in objects], roles.source if roles else Roles().source)
     movable = [o for o in objects if o.role == "movable"]
     extents = [float(o.mesh.extents.max()) for o in movable]
-    centre = np.mean([o.mesh.bounds.mean(axis=0) for o in movable], axis=0)
     if task == "stacking":
         tallest = sum(extents)
+        x, y = tower_spot(objects)
         block = {
             "free_dofs": ["z", "roll", "pitch"],
             "bounds": {
@@ -153,7 +183,7 @@ def default_task(task: str, objects: list[TaskObject], roles: Roles | None = Non
                 "roll": [-math.pi, math.pi],
                 "pitch": [-math.pi / 2, math.pi / 2],
             },
-            "fixed": {"x": round(float(centre[0]), 4), "y": round(float(centre[1]), 4), "yaw": 0.0},
+            "fixed": {"x": round(x, 4), "y": round(y, 4), "yaw": 0.0},
             "params": {},
             "score_range": [0.0, round(tallest, 4)],
         }

@@ -153,6 +153,17 @@ def choose_base_pose(scene: SceneSpec, goals: dict[str, np.ndarray]) -> np.ndarr
     Candidates lie on circles around the centre of the picks and places; the one whose farthest
     pick or place (measured from the shoulder) is nearest wins, facing that centre.
     """
+    return base_pose_candidates(scene, goals, 1)[0]
+
+
+def base_pose_candidates(
+    scene: SceneSpec, goals: dict[str, np.ndarray], count: int, spacing: float = 0.25
+) -> list[np.ndarray]:
+    """The ``count`` best base poses of :func:`choose_base_pose`, at least ``spacing`` m apart.
+
+    Raises:
+        ValueError: No candidate is clear of the objects.
+    """
     targets = [o.initial_pose.as_array()[:3] for o in scene.movable] + [
         g[:3] for g in goals.values()
     ]
@@ -162,7 +173,7 @@ def choose_base_pose(scene: SceneSpec, goals: dict[str, np.ndarray]) -> np.ndarr
         (o.initial_pose.as_array()[:2], float(np.linalg.norm(o.visual.extents[:2])) / 2)
         for o in scene.objects
     ] + [(g[:2], 0.05) for g in goals.values()]
-    best, best_reach = None, math.inf
+    scored = []
     for radius in (0.35, 0.45, 0.55, 0.65):
         for angle in np.linspace(-np.pi, np.pi, 24, endpoint=False):
             xy = centre + radius * np.array([np.cos(angle), np.sin(angle)])
@@ -172,13 +183,17 @@ def choose_base_pose(scene: SceneSpec, goals: dict[str, np.ndarray]) -> np.ndarr
             reach = float(np.linalg.norm(targets - shoulder, axis=1).max())
             # The arm cannot fold onto itself: keep every target out of the base's dead zone.
             near = float(np.linalg.norm(targets[:, :2] - xy, axis=1).min())
-            reach += max(0.0, MIN_REACH - near) * 4.0
-            if reach < best_reach:
-                best, best_reach = xy, reach
-    if best is None:
+            scored.append((reach + max(0.0, MIN_REACH - near) * 4.0, len(scored), xy))
+    if not scored:
         raise ValueError("no room beside the objects for the robot base; pass a base pose")
-    yaw = math.atan2(*(centre - best)[::-1])
-    return base_pose(best[0], best[1], yaw, scene.table.top_z)
+    chosen: list[np.ndarray] = []
+    for _, _, xy in sorted(scored):
+        if len(chosen) < count and all(np.linalg.norm(xy - c) >= spacing for c in chosen):
+            chosen.append(xy)
+    return [
+        base_pose(xy[0], xy[1], math.atan2(*(centre - xy)[::-1]), scene.table.top_z)
+        for xy in chosen
+    ]
 
 
 class Executor:

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from robot.execute_config import ExecuteConfig
-from robot.executor import choose_base_pose, goal_poses
+from robot.executor import base_pose_candidates, goal_poses
 from robot.motion import Planner
 from robot.pick_planning import READY, plan_pick
 from simify_scene.scene_format import SceneSpec
@@ -33,11 +33,13 @@ class Feasibility:
             ``reason`` (why it failed: the planner's stage and reason), ``grasps`` (sampled /
             free / tried) and ``seconds``.
         seconds: Wall time of the check.
+        base_pose: ``(7,)`` the robot base pose checked last (the one that planned, if any).
     """
 
     ok: bool
     objects: list[dict[str, Any]] = field(default_factory=list)
     seconds: float = 0.0
+    base_pose: np.ndarray | None = None
 
     @property
     def failure(self) -> str:
@@ -47,7 +49,8 @@ class Feasibility:
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-friendly copy."""
-        return {"ok": self.ok, "objects": self.objects, "seconds": self.seconds}
+        base = None if self.base_pose is None else [float(v) for v in self.base_pose]
+        return {"ok": self.ok, "objects": self.objects, "seconds": self.seconds, "base_pose": base}
 
 
 def check_plan(
@@ -56,29 +59,52 @@ def check_plan(
     *,
     base_pose: np.ndarray | None = None,
     config: ExecuteConfig | None = None,
+    base_tries: int = 1,
 ) -> Feasibility:
     """Plan every pick-and-place of ``plan`` as the executor would, moving nothing.
 
     Args:
         scene: The plan's scene; objects start at their initial poses.
         plan: A ``simify-plan/1`` dict (its ``order`` and goal poses are read).
-        base_pose: The robot base pose; default :func:`robot.executor.choose_base_pose`.
+        base_pose: The robot base pose (a fixed arm's); default: the executor's choice
+            (:func:`robot.executor.choose_base_pose`).
         config: The executor's settings (grasp samples, budget, speed); default its defaults.
+        base_tries: Without ``base_pose``: the best this many base poses of the executor's
+            (:func:`robot.executor.base_pose_candidates`) are tried in turn, for an arm that
+            may stand anywhere beside the table (the simulated one).
 
     Returns:
-        The :class:`Feasibility`: the first object that cannot be planned, or none.
+        The :class:`Feasibility`: with the first base pose that plans every object, or the
+        first object that cannot be planned from the best base pose.
     """
     start = time.perf_counter()
-    config = config or ExecuteConfig()
     goals = goal_poses(plan)
     try:
-        base = base_pose if base_pose is not None else choose_base_pose(scene, goals)
+        bases = (
+            [base_pose]
+            if base_pose is not None
+            else base_pose_candidates(scene, goals, max(1, int(base_tries)))
+        )
     except ValueError as exc:
         return Feasibility(False, [{"name": "base", "ok": False, "reason": str(exc)}])
+    first = None
+    for base in bases:
+        found = _check_from(scene, plan, goals, np.asarray(base, dtype=float), config)
+        first = first or found
+        if found.ok:
+            first = found
+            break
+    first.seconds = time.perf_counter() - start
+    return first
+
+
+def _check_from(scene, plan, goals, base: np.ndarray, config) -> Feasibility:
+    """:func:`check_plan` from one base pose."""
+    config = config or ExecuteConfig()
     planner = Planner(base)
     poses = {o.name: o.initial_pose.as_array() for o in scene.objects}
     q = READY.copy()
-    out = Feasibility(True)
+    out = Feasibility(True, base_pose=base)
     for name in plan["order"]:
         found = plan_pick(planner, scene, name, poses, goals[name], q, config)
         ok = found.motion is not None
@@ -91,5 +117,4 @@ def check_plan(
             break
         poses[name] = goals[name]  # as if it came to rest where it was released
         q = found.motion.segments[-1].trajectory.qpos[-1]
-    out.seconds = time.perf_counter() - start
     return out

@@ -10,6 +10,7 @@ and the plan says so.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -18,6 +19,9 @@ from simify_scene.scene_format import SceneSpec
 
 #: Candidates checked at most, best first (a check costs about 1-10 s).
 MAX_CHECKS = 8
+#: Base poses a check tries where the arm may stand anywhere (no ``base_pose`` given): the
+#: executor's best few, 25 cm apart (a tower placed close to the base folds the arm onto it).
+BASE_TRIES = 3
 
 
 def choose_executable(
@@ -41,7 +45,9 @@ def choose_executable(
         max_checks: Candidates checked at most.
         check_all: Check all ``max_checks`` candidates, not only up to the first that plans
             (to measure what share plans); the first that plans is still chosen.
-        base_pose: The robot base pose; default the executor's choice per plan.
+        base_pose: The robot base pose (a fixed arm); default: the executor's best
+            :data:`BASE_TRIES` base poses are tried, and the one that plans is recorded
+            (``base_pose``: x, y, yaw) for the execution.
         log: Progress lines (None: quiet).
 
     Returns:
@@ -55,7 +61,8 @@ def choose_executable(
     candidates = [validation.chosen(int(row)) for row in rows]
     checked, made, first = [], plans(candidates), None
     for rank, (candidate, plan) in enumerate(zip(candidates, made)):
-        found = check_plan(scene, plan, base_pose=base_pose)
+        tries = 1 if base_pose is not None else BASE_TRIES
+        found = check_plan(scene, plan, base_pose=base_pose, base_tries=tries)
         score, rollouts = scores(candidate)
         checked.append(
             {"rank": rank, "task_score_mean": score, "rollouts": rollouts, "ok": found.ok,
@@ -64,10 +71,14 @@ def choose_executable(
         verdict = "executable" if found.ok else f"not executable ({found.failure})"
         say(f"candidate {rank} ({score:.1f} %): {verdict} [{found.seconds:.1f} s]")
         if found.ok and first is None:
-            first = rank
+            first, base = rank, found.base_pose
             if not check_all:
                 break
     if first is None:
         say(f"none of the {len(checked)} best candidates is executable: keeping the best")
         return candidates[0], made[0], {"ok": False, "chosen": 0, "checked": checked}
-    return candidates[first], made[first], {"ok": True, "chosen": first, "checked": checked}
+    record = {"ok": True, "chosen": first, "checked": checked}
+    if base_pose is None:  # where the check stood the arm: the execution stands it there too
+        yaw = 2.0 * math.atan2(float(base[6]), float(base[3]))
+        record["base_pose"] = [round(float(base[0]), 4), round(float(base[1]), 4), round(yaw, 4)]
+    return candidates[first], made[first], record

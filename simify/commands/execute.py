@@ -47,7 +47,8 @@ def add_base_pose_argument(parser) -> None:
         nargs=3,
         metavar=("X", "Y", "YAW"),
         default=None,
-        help="robot base on the table (m, m, rad); default: chosen beside the objects",
+        help="robot base on the table (m, m, rad); default: where the plan's --executable check"
+        " stood it, or chosen beside the objects (a real arm's must be given)",
     )
 
 
@@ -106,10 +107,11 @@ def cmd_execute(args) -> int:
         if args.driver == "dry-run":
             kwargs["path"] = out / "trajectories.json"
         base = None
-        if args.base_pose is not None:
-            base = base_pose(*args.base_pose, z=scene.table.top_z)
+        chosen = plan.get("feasibility", {}).get("base_pose")  # where the plan was checked
+        if args.base_pose is not None or chosen is not None:
+            base = base_pose(*(args.base_pose or chosen), z=scene.table.top_z)
         if args.driver == "franka":
-            if base is None or args.host is None:
+            if args.base_pose is None or args.host is None:
                 raise ValueError("the franka driver needs --host and --base-pose (the arm's place)")
             # the executor hands the driver its planner, whose world holds the obstacles: every
             # command is checked against it before it is sent

@@ -420,3 +420,23 @@ def test_a_roll_over_a_bottle_neck_is_placed(tmp_path):
     report = Executor(scene, make_driver("sim"), log=None).run(plan)
     assert [o.ok for o in report.objects] == [True, True, True], [o.reason for o in report.objects]
     assert report.objects[-1].name == "tape_roll"
+
+
+def test_cli_execute_stands_the_arm_where_the_plans_check_did(tmp_path):
+    """A plan from ``optimize --executable`` names the base pose its check planned from."""
+    from simify_scene.plan_format import write_plan
+
+    scene = box_scene(tmp_path)
+    plan = json.loads(full_plan(scene, GOAL, tmp_path / "plan.json").read_text())
+    plan["feasibility"] = {"ok": True, "chosen": 0, "checked": [], "base_pose": [-0.1, -0.5, 1.2]}
+    path = write_plan(tmp_path / "checked.json", plan)
+    out = tmp_path / "run"
+    assert main(["execute", str(path), "--driver", "dry-run", "--out", str(out)]) == 0
+    base = json.loads((out / "execution.json").read_text())["base_pose"]
+    yaw = 2 * np.arctan2(base[6], base[3])
+    assert np.allclose(base[:2], [-0.1, -0.5]) and np.isclose(yaw, 1.2)
+    # --base-pose still wins
+    assert main(["execute", str(path), "--driver", "dry-run", "--out", str(out),
+                 "--base-pose", "-0.6", "0", "0"]) == 0  # fmt: skip
+    base = json.loads((out / "execution.json").read_text())["base_pose"]
+    assert np.allclose(base[:2], [-0.6, 0.0])

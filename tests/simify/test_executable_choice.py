@@ -44,6 +44,17 @@ def test_the_best_candidate_the_executor_cannot_plan_gives_way_to_the_next(tmp_p
     first, second = record["checked"]
     assert not first["ok"] and first["failure"].startswith("box: no collision-free")
     assert second["ok"] and second["task_score_mean"] == 70.0 and second["rollouts"] == 4
+    assert len(record["base_pose"]) == 3  # where the check stood the arm, for the execution
+
+
+def test_a_given_base_pose_is_the_only_one_checked_and_not_recorded(tmp_path):
+    from robot.executor import base_pose
+
+    scene = box_scene(tmp_path)
+    result = validation([1.0], [0.9])
+    far = base_pose(1.6, 0.0, np.pi)  # out of reach; another base pose would plan
+    _, _, record = chooser(scene, result, base_pose=far)
+    assert not record["ok"] and "base_pose" not in record
 
 
 def test_the_best_candidate_stays_when_none_plans(tmp_path):
