@@ -602,3 +602,22 @@ def test_a_box_seen_at_an_angle_is_one_object(yaw):
     box = seg.objects[int(np.argmin([o.points[:, 0].mean() for o in seg.objects]))]
     seen = (shot.instance == 1) & shot.noisy.valid
     assert box.masks[0][seen].mean() > 0.9  # the whole box, every face of it
+
+
+@pytest.mark.parametrize(("name", "yaw"), [("025_mug", 45), ("025_mug", 135),
+                                           ("006_mustard_bottle", 45)])  # fmt: skip
+def test_a_mug_with_its_handle_and_a_bottle_are_one_object(name, yaw):
+    """The handle (a thin, separate-looking part) and a bottle's cap and neck stay with the body.
+
+    The renderer gives each object one colour, so a printed label's colours are not tested here.
+    """
+    from real2sim.depth_noise import DepthNoise
+    from real2sim.ycb_scenes import build_scene, orbit_camera, render_scene
+
+    scene = build_scene([(name, -0.12, 0.0, np.radians(yaw)), ("005_tomato_soup_can", 0.08, 0.05)])
+    camera = orbit_camera((0.0, 0.0, 0.06), distance=0.75, elevation_deg=45.0)
+    shot = render_scene(scene, camera, DepthNoise(), rng=0)
+    seg = make_segmenter("geometric").segment([shot.noisy])
+    assert len(seg.objects) == 2, [len(o.points) for o in seg.objects]
+    seen = (shot.instance == 1) & shot.noisy.valid
+    assert max(o.masks[0][seen].mean() for o in seg.objects) > 0.95
