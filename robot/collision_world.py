@@ -18,6 +18,10 @@ from simify_scene.geometry import matrix_to_pose, pose_to_matrix
 
 #: The name collision reports give the point cloud (mplib's own name for it).
 CLOUD_NAME = "point_cloud"
+#: Voxel size of the held object's own cloud checks (m). mplib's cloud, which the arm's links
+#: and the RRT see, has the obstacles' point radius (1 cm voxels, which reach up to 1 cm past a
+#: surface); a held object set down beside a neighbour's corner needs less.
+HELD_CLOUD_RESOLUTION = 0.005
 
 #: Point-cloud points closer than this to the base's vertical axis, below 5 cm, are ignored.
 BASE_RADIUS = 0.2
@@ -179,24 +183,37 @@ class CollisionWorld:
             return []
         if self._cloud_object is None:
             points, res = self._cloud
-            self._cloud_object = fcl.CollisionObject(fcl.OcTree(points, res))
+            tree = fcl.OcTree(points, min(res, HELD_CLOUD_RESOLUTION))
+            self._cloud_object = fcl.CollisionObject(tree)
         return [(CLOUD_NAME, self._cloud_object)]
 
     def collisions(self, qpos, *, attached: bool = False) -> list[str]:
         """Colliding pairs ``"a-b"`` at ``qpos`` (self and environment); empty when free."""
         self.prepare(qpos, attached=attached)
-        self._world.set_qpos_all(self.full(qpos)[:PANDA_DOF])  # also moves the attached box
-        res = self._world.collide_full()
+        self._world.set_qpos_all(self.full(qpos)[:PANDA_DOF])
+        self._world.set_use_attach(False)  # the held object: its own, finer checks below
+        try:
+            res = self._world.collide_full()
+        finally:
+            self._world.set_use_attach(self._attached)
         pairs = {f"{c.link_name1}-{c.link_name2}" for c in res}
         if attached:
             pairs |= set(self.held_hits(self.full(qpos)))
         return sorted(pairs)
 
     def collides(self, q: np.ndarray) -> bool:
-        """Whether ``q`` collides, with the flags the last :meth:`set_flags` set (a fast test)."""
+        """Whether ``q`` collides, with the flags the last :meth:`set_flags` set (a fast test).
+
+        mplib checks the arm; the held object's parts are checked here (mplib's attached body
+        is for its RRT's own checks only).
+        """
         self._world.set_qpos_all(np.asarray(q[:PANDA_DOF], dtype=float))
-        if self._world.collide():
-            return True
+        self._world.set_use_attach(False)
+        try:
+            if self._world.collide():
+                return True
+        finally:
+            self._world.set_use_attach(self._attached)
         return bool(self._attached and self._held is not None and self.held_hits(q))
 
     def first_collision(self, path, *, attached: bool = False) -> str | None:
