@@ -134,7 +134,7 @@ class CollisionWorld:
         self._world.update_attached_tool(held.triangles, self.ee, held.pose_in_ee)
         self._held, self._exempt = held, set(HELD_BY)
         if q is not None:
-            self._exempt |= {pair.split("-")[0] for pair in self.held_hits(q, links_only=True)}
+            self._exempt |= set(self._touched(q, links_only=True))
 
     def attach_box(self, size, pose_in_ee, q=None) -> None:
         """Attach a box of full extents ``size`` centred at ``pose_in_ee`` (see :meth:`attach`)."""
@@ -154,12 +154,17 @@ class CollisionWorld:
         self._world.set_use_attach(attached)
         self._attached = attached
 
-    def held_hits(self, q: np.ndarray, *, links_only: bool = False) -> list[str]:
+    def held_hits(self, q: np.ndarray) -> list[str]:
         """What the held object's parts overlap at ``q``: pairs ``"<thing>-held_object"``.
 
         Args:
             q: ``(7,)`` or the model's full configuration.
-            links_only: Check the arm's links only (not the boxes and the point cloud).
+        """
+        return [f"{name}-{HELD_NAME}" for name in self._touched(q)]
+
+    def _touched(self, q: np.ndarray, *, links_only: bool = False) -> list[str]:
+        """Names of what the held parts overlap at ``q``: the arm's links not exempt, and
+        (unless ``links_only``) the box obstacles and the point cloud.
         """
         if self._held is None:
             return []
@@ -173,7 +178,7 @@ class CollisionWorld:
         ]
         if not links_only:
             things += [*self._boxes.items(), *self._cloud_things()]
-        return [f"{name}-{HELD_NAME}" for name, obj in things if self._held.touches(obj)]
+        return [name for name, obj in things if self._held.touches(obj)]
 
     def _cloud_things(self) -> list[tuple[str, object]]:
         """The point cloud as an fcl OcTree (mplib's is not exposed), built on first use."""

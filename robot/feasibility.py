@@ -78,6 +78,7 @@ def check_plan(
         first object that cannot be planned from the best base pose.
     """
     start = time.perf_counter()
+    config = config or ExecuteConfig()
     goals = goal_poses(plan)
     try:
         bases = (
@@ -87,20 +88,18 @@ def check_plan(
         )
     except ValueError as exc:
         return Feasibility(False, [{"name": "base", "ok": False, "reason": str(exc)}])
-    first = None
+    checks = []
     for base in bases:
-        found = _check_from(scene, plan, goals, np.asarray(base, dtype=float), config)
-        first = first or found
-        if found.ok:
-            first = found
+        checks.append(_check_from(scene, plan, goals, np.asarray(base, dtype=float), config))
+        if checks[-1].ok:
             break
-    first.seconds = time.perf_counter() - start
-    return first
+    found = checks[-1] if checks[-1].ok else checks[0]  # else: the best base pose's failure
+    found.seconds = time.perf_counter() - start
+    return found
 
 
-def _check_from(scene, plan, goals, base: np.ndarray, config) -> Feasibility:
+def _check_from(scene, plan, goals, base: np.ndarray, config: ExecuteConfig) -> Feasibility:
     """:func:`check_plan` from one base pose."""
-    config = config or ExecuteConfig()
     planner = Planner(base)
     poses = {o.name: o.initial_pose.as_array() for o in scene.objects}
     q = READY.copy()

@@ -61,8 +61,7 @@ def choose_executable(
     candidates = [validation.chosen(int(row)) for row in rows]
     checked, made, first = [], plans(candidates), None
     for rank, (candidate, plan) in enumerate(zip(candidates, made)):
-        tries = 1 if base_pose is not None else BASE_TRIES
-        found = check_plan(scene, plan, base_pose=base_pose, base_tries=tries)
+        found = check_plan(scene, plan, base_pose=base_pose, base_tries=BASE_TRIES)
         score, rollouts = scores(candidate)
         checked.append(
             {"rank": rank, "task_score_mean": score, "rollouts": rollouts, "ok": found.ok,

@@ -306,9 +306,9 @@ def _optimize(args, env, evaluator, out: Path, start: float) -> int:
         return 2
     if args.executable:
         result, plan = _executable(args, env, optimizer, result, _timings(out, start))
-    info = _noise_free_rollout(env, result.best_action[None], args.seed)
-    goals = info["goal_poses"].numpy()[0]
+    info = _noise_free_rollout(env, result.best_action[None], args.seed)  # for the picture
     if not args.executable:
+        goals = info["goal_poses"].numpy()[0]
         plan = _make_plan(args, env, optimizer, result, goals, _timings(out, start))
     plan["timings"]["total_s"] = round(time.perf_counter() - start, 2)
     write_plan(out / "plan.json", plan)
@@ -341,27 +341,26 @@ def _executable(args, env, optimizer, result, timings: dict):
     """The run's result and plan with the best candidate the executor can plan chosen."""
     import dataclasses
 
+    from robot.executor import base_pose
     from simify import executable_choice
+
+    def with_candidate(result, candidate):
+        return dataclasses.replace(
+            result, best_action=candidate.action, best_reward=candidate.best_mean,
+            reward_std=candidate.best_std, validation=candidate,
+        )  # fmt: skip
 
     def plans(candidates) -> list[dict]:
         actions = np.stack([c.action for c in candidates])
         goals = _noise_free_rollout(env, actions, args.seed)["goal_poses"].numpy()
         return [
-            _make_plan(args, env, optimizer, _with(result, c), g, timings)
+            _make_plan(args, env, optimizer, with_candidate(result, c), g, timings)
             for c, g in zip(candidates, goals)
         ]
 
     def scores(candidate) -> tuple[float, int]:
         rewards = candidate.best_rewards
         return float(env.task.rollout_scores(rewards).mean()), int(rewards.size)
-
-    def _with(result, candidate):
-        return dataclasses.replace(
-            result, best_action=candidate.action, best_reward=candidate.best_mean,
-            reward_std=candidate.best_std, validation=candidate,
-        )  # fmt: skip
-
-    from robot.executor import base_pose
 
     base = None
     if args.base_pose is not None:
@@ -374,7 +373,7 @@ def _executable(args, env, optimizer, result, timings: dict):
         base_pose=base, log=log,
     )  # fmt: skip
     plan["feasibility"] = record
-    return _with(result, chosen), plan
+    return with_candidate(result, chosen), plan
 
 
 def _noise_free_rollout(env, actions: np.ndarray, seed: int) -> dict:
