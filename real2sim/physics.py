@@ -332,7 +332,10 @@ def collision_parts(
     except Exception as exc:  # CoACD and qhull raise assorted errors on degenerate input
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         return _hull_fallback(mesh, name, f"CoACD failed ({reason})")
-    good = [p for p in parts if _hull_volume(p) > MIN_EXTENT_M**3 and p.extents.min() > 0]
+    # the scene loader refuses a part thinner than MIN_EXTENT_M: a sliver CoACD cut off a scan
+    good = [
+        p for p in parts if _hull_volume(p) > MIN_EXTENT_M**3 and p.extents.min() >= MIN_EXTENT_M
+    ]
     if not good:
         return _hull_fallback(mesh, name, "CoACD returned no part with a volume")
     note = None

@@ -17,6 +17,7 @@ from real2sim.physics import (
 )
 from real2sim.registration import register
 from real2sim.rgbd_renderer import render
+from simify_scene.meshes import MIN_EXTENT_M
 
 INTRINSICS = Intrinsics(fx=400.0, fy=400.0, cx=200.0, cy=150.0, width=400, height=300)
 CAMERA = look_at([0.45, -0.35, 0.45], [0.0, 0.0, 0.03])
@@ -234,6 +235,23 @@ def test_coacd_failure_falls_back_to_the_hull(monkeypatch):
     parts = collision_parts(l_block(), "l_block")
     assert parts.method == "convex_hull" and len(parts.parts) == 1
     assert "boom" in parts.note and "l_block" in parts.note
+
+
+def test_a_sliver_part_the_scene_loader_would_refuse_is_dropped(monkeypatch):
+    """CoACD on the YCB soup can's scan returned an 8 x 16 x 0.2 mm part among its 16."""
+    real = physics.coacd.run_coacd
+
+    def with_sliver(*args, **kwargs):
+        parts = real(*args, **kwargs)
+        sliver = trimesh.creation.box(extents=(0.0083, 0.0156, 0.00018))
+        return [*parts, (np.asarray(sliver.vertices), np.asarray(sliver.faces))]
+
+    monkeypatch.setattr(physics.coacd, "run_coacd", with_sliver)
+    mesh = l_block()
+    parts = collision_parts(mesh, "l_block", threshold=0.05, max_parts=8, seed=0)
+    assert parts.method == "coacd" and "dropped 1" in parts.note
+    # the scene loader's bound: every part left loads as a collision part
+    assert min(p.extents.min() for p in parts.parts) >= MIN_EXTENT_M
 
 
 def test_bad_physics_inputs_name_the_object():
