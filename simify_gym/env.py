@@ -300,7 +300,36 @@ class ArrangementEnv(BaseEnv):
         if isinstance(action, torch.Tensor):
             action = action.detach().cpu().numpy()
         checked = self.codec.check(action, self.num_envs)
-        arrangement = self.codec.decode(checked)
+        return self.step_arrangement(self.codec.decode(checked))
+
+    def step_arrangement(self, arrangement: Arrangement):
+        """:meth:`step` from an arrangement rather than an action: the same episodes and noise.
+
+        The goal poses need not be what any action of this env decodes to (a plan made in
+        another scene, moved into this one's frames, is scored this way). With
+        ``height_mode="drop"`` their z entries are gaps, as :meth:`decode` gives them.
+
+        Args:
+            arrangement: ``order (num_envs, M)`` over this env's movable objects and goal poses
+                ``(num_envs, M, 7)``.
+
+        Returns:
+            As :meth:`step`.
+
+        Raises:
+            ValueError: Wrong shapes, an order that is not a permutation, non-finite poses.
+        """
+        order, poses = np.asarray(arrangement.order), np.asarray(arrangement.poses)
+        n, m = self.num_envs, self._num_movable
+        if order.shape != (n, m) or poses.shape != (n, m, 7):
+            raise ValueError(
+                f"arrangement must have order ({n}, {m}) and poses ({n}, {m}, 7), got"
+                f" {order.shape} and {poses.shape}"
+            )
+        if not (np.sort(order, axis=1) == np.arange(m)).all():
+            raise ValueError("every order must be a permutation of the movable objects")
+        if not np.isfinite(poses).all():
+            raise ValueError("goal poses must be finite")
         goals = self.noisy_goals(arrangement, self._draw_noise())
         self._rollout += self.num_envs
         result = self.run_arrangements(arrangement.order, goals)
