@@ -6,7 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-PERCEPTIONS = ("exact", "registered")
+#: Where the executor's object poses come from (see :attr:`ExecuteConfig.perception`).
+PERCEPTIONS = ("exact", "registered", "segmented")
 
 
 @dataclass
@@ -29,13 +30,18 @@ class ExecuteConfig:
         perception: Where the executor's object poses (the ones it plans grasps and obstacles
             from) come from: ``"exact"``, the driver's poses (with ``perception_noise`` if
             set); ``"registered"``, a depth frame of the driver's scene before each object,
-            registered by ICP (:class:`robot.perception.RegisteredPoses`; for the ``sim``
-            driver, whose poses are the truth). The driver keeps the true poses, and the
-            outcome checks and the score use them.
+            each object's mesh registered by ICP onto its pixels as the renderer knows them
+            (:class:`robot.perception.RegisteredPoses`; for the ``sim`` driver, whose poses
+            are the truth; refused for a driver whose world is another scene, whose ids are
+            not the plan's objects); ``"segmented"``, the same frames with the pixels the
+            project's segmenter finds (what a real arm's camera gives), which also works in a
+            driver's world (the sim driver's ``world``). The driver keeps the true poses, and
+            the outcome checks and the score use them.
         perception_noise: ``(position_std m, rotation_std rad)`` of a Gaussian error added to
             the exact poses (:class:`robot.perception.NoisyPoses`). None: no error.
-        camera_pose: ``(4, 4)`` world_from_camera of the ``"registered"`` perception's camera;
-            default :func:`robot.perception.scene_camera`, across the table from the arm.
+        camera_pose: ``(4, 4)`` world_from_camera of the registered frames' camera
+            (``"registered"``, ``"segmented"``); default :func:`robot.cameras.scene_camera`,
+            across the table from the arm.
         grasp_attempts: Tries per object at the grasp stage: an approach stopped by a contact
             (past ``approach_force`` on the hand) backs out along the approach line, and a
             grasp that did not lift the object opens the hand; then the executor looks again

@@ -8,6 +8,11 @@ out, and a grasp that did not lift the object lets go; then the executor looks a
 with another grasp (``ExecuteConfig.grasp_attempts``). Each object reports the stage it reached —
 planning, grasp, transfer, placement — and why it stopped there. At the end the task reward of
 the poses the objects came to rest in is compared with the plan's expected score.
+
+A driver may simulate a world other than the executor's scene (the sim driver's ``world``: a
+reconstruction's found scene against the true one). The executor still plans with its own
+scene's meshes and names, its camera draws the world (``driver.world_scene`` at
+``driver.world_pose``), and the score is the world's task of the world's bodies.
 """
 
 from __future__ import annotations
@@ -20,13 +25,14 @@ from typing import Any
 
 import numpy as np
 
+from robot.cameras import SimCamera, scene_camera
 from robot.drivers.base import Driver
 from robot.execute_config import PERCEPTIONS, ExecuteConfig  # noqa: F401  (re-exported)
 from robot.motion import (
     Planner,
     plan_retreat,
 )
-from robot.perception import NoisyPoses, RegisteredPoses, pose_surface_error, scene_camera
+from robot.perception import NoisyPoses, RegisteredPoses, pose_surface_error, same_scene
 from robot.pick_planning import APPROACH, READY, plan_pick
 from robot.trajectory import GRIPPER_OPEN, STAGES, ObjectMotion, Segment, TimedTrajectory
 from simify_gym.tasks import SettledScene, make_task
@@ -238,20 +244,14 @@ class Executor:
             self.driver.base_pose = base
         planner = Planner(base)
         self.driver.use_planner(planner)  # the franka driver checks commands against its world
+        self._check_world()
         self.driver.start(self.scene, READY)
-        if self.config.perception == "registered":
-            camera = self.config.camera_pose
-            if camera is None:
-                targets = [o.initial_pose.as_array()[:3] for o in self.scene.movable]
-                targets += [g[:3] for g in goals.values()]
-                camera = scene_camera(np.array(targets), base, self.scene.table.top_z)
-            self.perceive = RegisteredPoses(
-                self.scene, self.driver.object_pose, camera, seed=self.config.seed
-            )
         q = READY.copy()
         outcomes: list[ObjectOutcome] = []
         motions: list[ObjectMotion] = []
         try:
+            if self.config.perception in ("registered", "segmented"):
+                self.perceive = self._registered(goals, base)
             for name in plan["order"]:
                 outcome, motion, q = self._one(planner, name, goals, q)
                 outcomes.append(outcome)
@@ -279,6 +279,37 @@ class Executor:
             _noise_dict(self.config.perception_noise),
             self.config.perception,
         )
+
+    def _world(self):
+        """The driver's world (a correspondence whose truth it simulates), or None."""
+        return getattr(self.driver, "world", None)
+
+    def _check_world(self) -> None:
+        """Refuse the renderer's masks of a world whose bodies are not the executor's objects."""
+        world = self._world()
+        if self.config.perception != "registered" or world is None:
+            return
+        if not same_scene(world.truth, self.scene):
+            raise ValueError(
+                "perception 'registered' takes each object's pixels from the renderer's ids,"
+                f" which are the world's bodies ({world.truth.name!r}), not the plan's"
+                f" objects ({self.scene.name!r}): use perception 'segmented'"
+            )
+
+    def _registered(self, goals: dict[str, np.ndarray], base: np.ndarray) -> RegisteredPoses:
+        """A registered-frame perception whose camera draws what the driver simulates."""
+        camera_pose = self.config.camera_pose
+        if camera_pose is None:
+            targets = [o.initial_pose.as_array()[:3] for o in self.scene.movable]
+            targets += [g[:3] for g in goals.values()]
+            camera_pose = scene_camera(np.array(targets), base, self.scene.table.top_z)
+        scene, poses = self.scene, self.driver.object_pose
+        world_scene = getattr(self.driver, "world_scene", None)
+        if world_scene is not None and hasattr(self.driver, "world_pose"):
+            scene, poses = world_scene, self.driver.world_pose
+        camera = SimCamera(scene, poses, camera_pose, seed=self.config.seed)
+        masks = "renderer" if self.config.perception == "registered" else "segmenter"
+        return RegisteredPoses(self.scene, camera, masks, seed=self.config.seed)
 
     # ------------------------------------------------------------------ one object
     def _poses(self) -> dict[str, np.ndarray]:
@@ -421,11 +452,19 @@ class Executor:
         )
 
     def _score(self) -> tuple[float | None, float | None]:
-        """The task reward and score of where the objects came to rest (None on a dry run)."""
+        """The task reward and score of where the objects came to rest (None on a dry run).
+
+        With a driver's world, the world's task of its true bodies (a plan is judged by what it
+        did to the world, not by the executor's picture of it).
+        """
         if not self.observes:
             return None, None
-        task = make_task(self.scene)
-        poses = np.stack([self.driver.object_pose(o.name) for o in self.scene.dynamic])[None]
-        fell = poses[..., 2] < self.scene.table.top_z - 0.05
+        scene, pose = self.scene, self.driver.object_pose
+        world = self._world()
+        if world is not None:
+            scene, pose = world.truth, self.driver.world_pose
+        task = make_task(scene)
+        poses = np.stack([pose(o.name) for o in scene.dynamic])[None]
+        fell = poses[..., 2] < scene.table.top_z - 0.05
         reward = float(task.reward(SettledScene(poses=poses, fell=fell))[0])
         return reward, float(task.score(np.array([reward]))[0])

@@ -8,10 +8,12 @@ placement noise a plan's expected score averages over (``plan.json``'s ``placeme
 (:func:`simify_scene.geometry.perturb_poses`) — from a seeded generator, so a run replays
 exactly. The driver, and the simulation behind it, keep the true poses.
 
-:class:`RegisteredPoses` runs the real pipeline's pose estimate instead: a depth frame of the
-simulated scene from a fixed camera, with a depth sensor's noise, and ICP of each object's mesh
-onto its points. Its error is whatever the registration's is (the executor measures it against
-the driver's poses: ``ObjectOutcome.perception_error``).
+:class:`RegisteredPoses` runs the real pipeline's pose estimate instead: a depth frame from a
+fixed camera (:class:`robot.cameras.SimCamera`, with a depth sensor's noise), and ICP of each
+object's mesh onto its points. The points of an object are the renderer's (its instance ids:
+exact masks) or the project's segmenter's (:func:`assign_segments`: what a real camera gives).
+Its error is whatever the registration's is (the executor measures it against the driver's
+poses: ``ObjectOutcome.perception_error``).
 """
 
 from __future__ import annotations
@@ -20,13 +22,13 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-import open3d as o3d
 import trimesh
 
-from real2sim.depth_noise import DepthNoise
-from real2sim.frames import Intrinsics, RGBDFrame, look_at
+from real2sim.frames import Real2SimError, RGBDFrame
 from real2sim.registration import register
-from real2sim.rgbd_renderer import render
+from real2sim.segmentation import make_segmenter
+from robot.cameras import SimCamera
+from robot.segment_assignment import MIN_POINTS, assign_segments, distance_to
 from simify_scene.geometry import (
     matrix_to_pose,
     parse_noise_stds,
@@ -35,6 +37,16 @@ from simify_scene.geometry import (
     transform_points,
 )
 from simify_scene.scene_format import SceneSpec
+
+# A fit from the last estimate is searched for again from every side down when it leaves more
+# than 2 % of the points out (1 cm away), or when its inliers lie farther from the mesh on
+# average than the sensor's depth noise (1.2-1.9 mm over 0.5-1 m): a local minimum (a tape roll
+# shifted by a centimetre fitted 99.8 % of its points at 2.9 mm RMS; the true pose, 1.2 mm).
+REFIT_BELOW = 0.98
+REFIT_RMSE = 0.002
+#: Where an object's pixels come from: the renderer's instance ids, or the segmenter's masks.
+MASKS = ("renderer", "segmenter")
+TABLE_CLEARANCE = 0.002  # m: points lower above the table top cannot be told from it
 
 
 def plan_noise(plan: dict[str, Any]) -> tuple[float, float]:
@@ -85,43 +97,6 @@ class NoisyPoses:
         return pose
 
 
-#: A D435-like colour-aligned depth camera at 640 x 480 (about 69 x 54 degrees).
-D435_INTRINSICS = Intrinsics(fx=615.0, fy=615.0, cx=320.0, cy=240.0, width=640, height=480)
-CAMERA_HEIGHT = 0.55  # m above the table top
-CAMERA_STANDOFF = 0.45  # m beyond the farthest pick or place, horizontally, away from the arm
-#: The depth sensor's noise (Nguyen et al.'s model, see :mod:`real2sim.depth_noise`).
-SENSOR_NOISE = DepthNoise()
-MIN_POINTS = 50  # an object seen by fewer pixels keeps its last estimate
-# A fit from the last estimate is searched for again from every side down when it leaves more
-# than 2 % of the points out (1 cm away), or when its inliers lie farther from the mesh on
-# average than the sensor's depth noise (1.2-1.9 mm over 0.5-1 m): a local minimum (a tape roll
-# shifted by a centimetre fitted 99.8 % of its points at 2.9 mm RMS; the true pose, 1.2 mm).
-REFIT_BELOW = 0.98
-REFIT_RMSE = 0.002
-
-
-def scene_camera(targets: np.ndarray, base_pose: np.ndarray, table_z: float) -> np.ndarray:
-    """A fixed camera across the table from the arm, looking at the picks and places.
-
-    Args:
-        targets: ``(N, 3)`` world points the camera must see (the objects' picks and goals).
-        base_pose: ``(7,)`` the robot base: the camera stands on the far side of the targets,
-            where the arm does not come between it and the objects.
-        table_z: Height of the table top.
-
-    Returns:
-        ``(4, 4)`` world_from_camera, OpenCV axes.
-    """
-    targets = np.asarray(targets, dtype=np.float64)
-    centre = targets.mean(axis=0)
-    away = centre[:2] - np.asarray(base_pose[:2], dtype=np.float64)
-    away = away / max(float(np.linalg.norm(away)), 1e-9)
-    reach = float(np.max((targets[:, :2] - centre[:2]) @ away))
-    eye = np.array([*(centre[:2] + away * (max(reach, 0.0) + CAMERA_STANDOFF)), 0.0])
-    eye[2] = table_z + CAMERA_HEIGHT
-    return look_at(eye, [centre[0], centre[1], table_z + 0.05])
-
-
 def pose_surface_error(mesh: trimesh.Trimesh, estimate: np.ndarray, truth: np.ndarray) -> float:
     """ADD-S: mean distance from the mesh's points at ``estimate`` to its surface at ``truth``.
 
@@ -130,79 +105,111 @@ def pose_surface_error(mesh: trimesh.Trimesh, estimate: np.ndarray, truth: np.nd
     """
     points = np.asarray(trimesh.sample.sample_surface(mesh, 1000, seed=0)[0])
     at_estimate = transform_points(np.asarray(estimate, dtype=np.float64), points)
-    surface = o3d.t.geometry.RaycastingScene()
     moved = mesh.copy().apply_transform(pose_to_matrix(np.asarray(truth, dtype=np.float64)))
-    surface.add_triangles(
-        o3d.core.Tensor(np.asarray(moved.vertices, dtype=np.float32)),
-        o3d.core.Tensor(np.asarray(moved.faces, dtype=np.uint32)),
-    )
-    distance = surface.compute_distance(o3d.core.Tensor(at_estimate.astype(np.float32)))
-    return float(distance.numpy().mean())
+    return float(distance_to(moved)(at_estimate).mean())
 
 
 class RegisteredPoses:
     """Poses as the real pipeline estimates them: a depth frame of the scene, registered by ICP.
 
-    Each :meth:`look` ray-casts a depth frame of the scene as it truly is (the objects at the
-    ``source``'s poses and the table; the arm is not drawn) from a fixed camera, applies the
-    depth sensor's noise (:class:`real2sim.depth_noise.DepthNoise`), and then each object's
-    pose is found by registering its complete mesh onto its pixels' points
-    (:func:`real2sim.registration.register`, as ``examples/execute_real.py`` does with a real
-    frame), starting from where the object was last estimated to be: the scene's pose at first,
-    the goal once the executor has placed it (:meth:`expect`); where that fits badly (fewer
-    than :data:`REFIT_BELOW` of the points, or an RMS above :data:`REFIT_RMSE`: the object fell
-    over, or ICP found a local minimum), from each of its sides down at the points' centre as
-    well, and the best fit wins. The pixels of each object are
-    known from the renderer (in a real frame a segmenter finds them). An object seen by fewer
-    than :data:`MIN_POINTS` pixels keeps its last estimate.
+    Each :meth:`look` captures a frame with the camera (:class:`robot.cameras.SimCamera`: the
+    world as it truly is, which may be another scene than the executor's, with the depth
+    sensor's noise; the arm is not drawn), and then each object's pose is found by registering
+    its complete mesh onto its points (:func:`real2sim.registration.register`, as
+    ``examples/execute_real.py`` does with a real frame), starting from where the object was
+    last estimated to be: the scene's pose at first, the goal once the executor has placed it
+    (:meth:`expect`); where that fits badly (fewer than :data:`REFIT_BELOW` of the points, or
+    an RMS above :data:`REFIT_RMSE`: the object fell over, or ICP found a local minimum), from
+    each of its sides down at the points' centre as well, and the best fit wins. An object
+    seen by fewer than :data:`MIN_POINTS` points keeps its last estimate.
+
+    The points of an object are, with ``masks="renderer"``, its pixels in the renderer's
+    instance image (exact masks; the camera must then draw the executor's own scene), and with
+    ``masks="segmenter"`` the segments that the project's segmenter
+    (``make_segmenter("geometric")``) finds in the frame, given to the objects by
+    :func:`assign_segments` from where each was last estimated. A frame the segmenter cannot
+    use leaves every object at its last estimate.
 
     Args:
-        scene: The scene (its meshes and table).
-        source: The true pose of an object (a driver's ``object_pose``).
-        camera_pose: ``(4, 4)`` world_from_camera, OpenCV axes (see :func:`scene_camera`).
-        intrinsics: The camera (default a D435 at 640 x 480).
-        depth_noise: The sensor's noise; None for exact depth.
-        seed: Seed of the depth noise and of the registration's sampling.
+        scene: The executor's scene (its meshes are registered, its names are asked for).
+        camera: The camera the frames come from.
+        masks: ``"renderer"`` or ``"segmenter"`` (:data:`MASKS`).
+        seed: Seed of the registration's sampling.
 
     Attributes:
-        looks: Per estimate: ``name``, ``points`` (pixels seen) and ``fitness`` (NaN where
-            too few pixels were seen to register).
+        looks: Per estimate: ``name``, ``points`` (points registered), ``fitness`` (NaN where
+            too few points were seen to register), ``segments`` (how many the segmenter found,
+            0 where it failed; None with the renderer's masks), ``source`` (``"renderer"``, or
+            how the segments were given: ``"segment"``, ``"split"``, ``"refound"``, ``""`` for
+            none) and ``reason`` (why the segmenter gave nothing; empty otherwise).
+
+    Raises:
+        ValueError: An unknown ``masks``, or the renderer's masks of another scene than
+            ``scene`` (its instance ids number the camera's objects, not these).
     """
 
-    def __init__(
-        self,
-        scene: SceneSpec,
-        source: Callable[[str], np.ndarray],
-        camera_pose: np.ndarray,
-        intrinsics: Intrinsics = D435_INTRINSICS,
-        depth_noise: DepthNoise | None = SENSOR_NOISE,
-        seed: int = 0,
-    ):
-        self.scene = scene
-        self.source = source
-        self.camera_pose = np.asarray(camera_pose, dtype=np.float64)
-        self.intrinsics = intrinsics
-        self.depth_noise = depth_noise
+    def __init__(self, scene: SceneSpec, camera: SimCamera, masks: str = "renderer", seed: int = 0):
+        if masks not in MASKS:
+            raise ValueError(f"unknown masks {masks!r}; valid: {', '.join(MASKS)}")
+        if masks == "renderer" and not same_scene(camera.scene, scene):
+            raise ValueError(
+                f"the renderer's masks number the camera's objects (scene {camera.scene.name!r}),"
+                f" not the executor's (scene {scene.name!r}): use masks='segmenter'"
+            )
+        self.scene, self.camera, self.masks = scene, camera, masks
         self.seed = int(seed)
-        self.rng = np.random.default_rng(seed)
+        self.segmenter = make_segmenter("geometric") if masks == "segmenter" else None
         self.looks: list[dict[str, Any]] = []
         self._prior = {o.name: o.initial_pose.as_array() for o in scene.objects}
-        self._frame: RGBDFrame | None = None
-        self._instance: np.ndarray | None = None
+        self._frame = None
+        self._points: dict[str, np.ndarray] = {}
+        self._sources: dict[str, str] = {}
+        self._segments: int | None = None
+        self._reason = ""
         self._estimates: dict[str, np.ndarray] = {}
 
     def look(self) -> None:
         """Take a new frame: the next poses are estimated from it."""
-        truth = {o.name: self.source(o.name) for o in self.scene.objects}
-        meshes = [_table_mesh(self.scene, truth)]
-        for obj in self.scene.objects:
-            meshes.append(obj.visual.copy().apply_transform(pose_to_matrix(truth[obj.name])))
-        rendered = render(meshes, self.intrinsics, self.camera_pose)
-        frame = rendered.frame
-        if self.depth_noise is not None:
-            frame = self.depth_noise.apply(frame, self.rng, rendered.normals)
-        self._frame, self._instance = frame, rendered.instance
-        self._estimates = {}
+        frame, instance = self.camera.capture()
+        self._frame, self._estimates = frame, {}
+        if self.masks == "renderer":
+            self._points = {
+                o.name: frame.points_world(instance == k + 1)  # 0 is the table
+                for k, o in enumerate(self.scene.objects)
+            }
+            self._sources = dict.fromkeys(self._points, "renderer")
+        else:
+            self._segment(frame)
+
+    def _segment(self, frame: RGBDFrame) -> None:
+        """The segmenter's segments of ``frame``, given to the objects (:func:`assign_segments`)."""
+        self._segments, self._reason = 0, ""
+        try:
+            found = self.segmenter.segment([frame])
+        except Real2SimError as exc:  # an unusable frame: every object keeps its estimate
+            self._points, self._sources, self._reason = {}, {}, str(exc)
+            return
+        self._segments = len(found.objects)
+        low = self.scene.table.top_z + TABLE_CLEARANCE
+        clouds = [frame.points_world(o.masks[0]) for o in found.objects]
+        clouds = [c[c[:, 2] > low] for c in clouds]
+        self._points, self._sources = assign_segments(clouds, self._placed())
+        split = [n for n, source in self._sources.items() if source == "split"]
+        if split:
+            # A tower's segment is split by where its objects were believed to be; split it
+            # again once each is registered on its share (a tape roll believed 1 cm off its
+            # place on a box took a band of the box's top and fitted 5 mm off, ADD-S; split
+            # again from there, 0.1 mm).
+            for name in split:
+                self._prior[name] = self._fit(name, self._points[name])[0]
+            self._points, self._sources = assign_segments(clouds, self._placed())
+
+    def _placed(self) -> dict[str, trimesh.Trimesh]:
+        """Every object's mesh where it is believed to be (its last estimate or expectation)."""
+        return {
+            o.name: o.visual.copy().apply_transform(pose_to_matrix(self._prior[o.name]))
+            for o in self.scene.objects
+        }
 
     def expect(self, name: str, pose: np.ndarray) -> None:
         """Where ``name`` should be now (e.g. its goal after a placement): the next start."""
@@ -214,18 +221,30 @@ class RegisteredPoses:
             self.look()
         if name in self._estimates:
             return self._estimates[name].copy()
-        obj = self.scene.object(name)
-        index = 1 + [o.name for o in self.scene.objects].index(name)  # 0 is the table
-        points = self._frame.points_world(self._instance == index)
-        prior = self._prior[name]
-        estimate, fitness = prior.copy(), float("nan")
-        if len(points) >= MIN_POINTS:
-            fit = self._register(obj.visual, points, prior)
-            estimate, fitness = matrix_to_pose(fit.transform), fit.fitness
-        self.looks.append({"name": name, "points": int(len(points)), "fitness": fitness})
+        self.scene.object(name)  # an unknown name is refused before anything is recorded
+        points = self._points.get(name, np.empty((0, 3)))
+        estimate, fitness = self._fit(name, points)
+        self.looks.append(
+            {
+                "name": name,
+                "points": int(len(points)),
+                "fitness": fitness,
+                "segments": self._segments,
+                "source": self._sources.get(name, ""),
+                "reason": self._reason,
+            }
+        )
         self._prior[name] = estimate
         self._estimates[name] = estimate
         return estimate.copy()
+
+    def _fit(self, name: str, points: np.ndarray) -> tuple[np.ndarray, float]:
+        """The pose registered on ``points`` and its fitness; too few: the prior and NaN."""
+        prior = self._prior[name]
+        if len(points) < MIN_POINTS:
+            return prior.copy(), float("nan")
+        fit = self._register(self.scene.object(name).visual, points, prior)
+        return matrix_to_pose(fit.transform), fit.fitness
 
     def _register(self, mesh: trimesh.Trimesh, points: np.ndarray, prior: np.ndarray):
         """ICP from the last estimate; if it fits badly, from every side down (a fallen object)."""
@@ -243,6 +262,11 @@ class RegisteredPoses:
         return best
 
 
+def same_scene(a: SceneSpec, b: SceneSpec) -> bool:
+    """The same scene: one spec, or two loads of the same files (their content hash)."""
+    return a is b or a.sha256 == b.sha256
+
+
 def _fit_key(fit) -> tuple[float, float]:
     return round(fit.fitness, 2), -fit.inlier_rmse  # near-equal fitness: the tighter fit wins
 
@@ -255,15 +279,3 @@ def _rotation(axis: tuple[float, float, float], angle: float) -> np.ndarray:
 _SIDES_DOWN = [_rotation((1, 0, 0), a) for a in (0.0, np.pi / 2, np.pi, -np.pi / 2)] + [
     _rotation((0, 1, 0), a) for a in (np.pi / 2, -np.pi / 2)
 ]
-
-
-def _table_mesh(scene: SceneSpec, poses: dict[str, np.ndarray]) -> trimesh.Trimesh:
-    """The table top as a 2 cm slab: its own size, or 1.8 m around the objects (a plane)."""
-    centre, size = np.zeros(2), np.array([1.8, 1.8])
-    if scene.table.size is not None:
-        size = np.asarray(scene.table.size[:2], dtype=np.float64)
-    else:
-        centre = np.mean([p[:2] for p in poses.values()], axis=0)
-    box = trimesh.creation.box((size[0], size[1], 0.02))
-    box.apply_translation([centre[0], centre[1], scene.table.top_z - 0.01])
-    return box

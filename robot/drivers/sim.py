@@ -17,6 +17,13 @@ equilibrium (the built-in Dominoes tin can lies on an edge of its 32-sided hull)
 from numerical noise before the fingers got around it. The object keeps its own offset (the same
 physics as the arrangement search), so contacts are still generated 2 cm ahead of any link, far
 more than a link moves in one physics step.
+
+With a ``world`` (a :class:`~simify_scene.correspondence.SceneCorrespondence`), the driver
+simulates the world's true scene (its meshes, poses and names) instead of the scene it is
+started with, which must be the correspondence's found scene: a plan made in a reconstruction
+is then executed in the world it was captured from. :meth:`SimDriver.object_pose` answers in
+the found objects' names and frames (the paired true body's pose mapped by ``to_found``), as
+the executor plans; :meth:`SimDriver.world_pose` reads the true bodies themselves.
 """
 
 from __future__ import annotations
@@ -46,6 +53,7 @@ from robot.drivers.base import (
 )
 from robot.trajectory import GRIPPER_OPEN, PANDA_DOF, Segment
 from simify_gym.sim.build import CopyLayout, SceneBuilder
+from simify_scene.correspondence import SceneCorrespondence
 from simify_scene.scene_format import SceneSpec, load_scene
 
 log = logging.getLogger(__name__)
@@ -144,6 +152,8 @@ class SimDriver(Driver):
             time), besides one at the start and at the end of every segment; None: only those.
         robot_contact_offset: PhysX contact offset of the robot's collision shapes (m); None
             keeps ManiSkill's (``sim_config``'s ``contact_offset``, 2 cm).
+        world: Simulate this correspondence's true scene instead of the started one (which
+            must be its found scene); None: simulate the started scene.
     """
 
     name = "sim"
@@ -163,6 +173,7 @@ class SimDriver(Driver):
         sim_config: dict | None = None,
         snapshot_every: float | None = 0.2,
         robot_contact_offset: float | None = ROBOT_CONTACT_OFFSET,
+        world: SceneCorrespondence | None = None,
     ):
         if sim_freq % control_freq:
             raise ValueError(f"sim_freq {sim_freq} must be a multiple of control_freq")
@@ -182,6 +193,8 @@ class SimDriver(Driver):
         if robot_contact_offset is not None and robot_contact_offset <= 0:
             raise ValueError(f"robot_contact_offset must be > 0, got {robot_contact_offset}")
         self.robot_contact_offset = robot_contact_offset
+        self.world = world
+        self._world_scene: SceneSpec | None = None
         self._snapshots: list[Snapshot] = []
         self._links: list[Any] = []
         self.limits: JointLimits = panda_limits()
@@ -198,9 +211,18 @@ class SimDriver(Driver):
     def start(
         self, scene: SceneSpec | str | Path, q_start: np.ndarray, gripper: float = GRIPPER_OPEN
     ) -> None:
-        """Build the simulation and put the arm at ``q_start`` with the gripper at ``gripper``."""
+        """Build the simulation and put the arm at ``q_start`` with the gripper at ``gripper``.
+
+        With a ``world``, the simulation holds the world's true scene, and ``scene`` must be
+        its found scene (the same object names).
+
+        Raises:
+            DriverError: A bad ``q_start``, or a ``scene`` whose objects are not the world's
+                found objects.
+        """
         self.close()
         spec = scene if isinstance(scene, SceneSpec) else load_scene(scene)
+        spec = self._simulated(spec)
         q = np.asarray(q_start, dtype=float)
         if q.shape != (PANDA_DOF,) or not np.all(np.isfinite(q)):
             raise DriverError(f"q_start must be 7 finite joint positions, got {q!r}")
@@ -245,7 +267,28 @@ class SimDriver(Driver):
         self._frames = []
         self._links = list(self.env.agent.robot.get_links())
         self._snapshots = []
+        self._world_scene = spec
         self._snap("start")
+
+    def _simulated(self, spec: SceneSpec) -> SceneSpec:
+        """The scene to simulate: the world's truth for its found scene, else ``spec`` itself."""
+        if self.world is None:
+            return spec
+        names = sorted(o.name for o in spec.objects)
+        found = sorted(o.name for o in self.world.found.objects)
+        if names != found:
+            raise DriverError(
+                f"the sim driver's world was found as objects {found}, but the scene started"
+                f" ({spec.name!r}) has {names}: start it with the world's found scene"
+            )
+        return self.world.truth
+
+    @property
+    def world_scene(self) -> SceneSpec | None:
+        """The scene the simulation runs: the world's truth, or the started scene (None before)."""
+        if self.world is not None:
+            return self.world.truth
+        return self._world_scene
 
     def close(self) -> None:
         """Close the simulation."""
@@ -273,7 +316,27 @@ class SimDriver(Driver):
         return np.concatenate([pose.p[0].numpy(), pose.q[0].numpy()]).astype(float)
 
     def object_pose(self, name: str) -> np.ndarray:
-        """Current pose of an object, read from the physics."""
+        """Current pose of an object, read from the physics.
+
+        With a ``world``, ``name`` is a found object's and the pose is its frame's: the paired
+        true body's pose mapped by the correspondence (``world.to_found``).
+
+        Raises:
+            DriverError: With a world, a found object with no true body (or no found object).
+            KeyError: Without one, no such object.
+        """
+        if self.world is None:
+            return self.world_pose(name)
+        if name not in self.world.pairs:
+            found = {o.name for o in self.world.found.objects}
+            why = "has no true body in the world" if name in found else "is no found object"
+            raise DriverError(
+                f"object {name!r} {why}; paired found objects: {sorted(self.world.pairs)}"
+            )
+        return self.world.to_found(name, self.world_pose(self.world.pairs[name]))
+
+    def world_pose(self, name: str) -> np.ndarray:
+        """Current pose of a simulated body (a true body's with a ``world``), from the physics."""
         env = self._require()
         if name not in env.objects:
             raise KeyError(f"no object {name!r} in the scene; objects: {sorted(env.objects)}")
@@ -296,13 +359,18 @@ class SimDriver(Driver):
         return total / px.timestep
 
     def snapshots(self) -> list[Snapshot]:
-        """Snapshots so far: the start, every segment's end (labelled), and periodic ones."""
+        """Snapshots so far: the start, every segment's end (labelled), and periodic ones.
+
+        Their objects are the simulated bodies under their own names and poses
+        (:meth:`world_pose`): with a ``world`` the true bodies, so draw them with
+        :attr:`world_scene`.
+        """
         return list(self._snapshots)
 
     def _snap(self, label: str) -> None:
         env = self._require()
         links = {link.name: link.pose.raw_pose[0].numpy().astype(float) for link in self._links}
-        objects = {n: self.object_pose(n) for n in env.objects}
+        objects = {n: self.world_pose(n) for n in env.objects}
         self._snapshots.append(Snapshot(label, self.steps * self.dt, links, objects))
 
     def frames(self) -> list[np.ndarray]:

@@ -54,6 +54,8 @@ def add_base_pose_argument(parser) -> None:
 
 def add_perception_arguments(parser) -> None:
     """``--perception`` and ``--perception-noise`` (``simify execute``, the execution benchmark)."""
+    from robot.execute_config import PERCEPTIONS  # numpy only: the parser stays quick to build
+
     parser.add_argument(
         "--perception-noise",
         default=None,
@@ -65,10 +67,11 @@ def add_perception_arguments(parser) -> None:
     parser.add_argument(
         "--perception",
         default="exact",
-        choices=("exact", "registered"),
+        choices=PERCEPTIONS,
         help="where the executor's object poses come from: the driver's ('exact', the default),"
-        " or a depth frame of the simulated scene registered by ICP before each object"
-        " ('registered': the real pipeline's pose estimate, its error measured)",
+        " or a depth frame of the simulated scene before each object, each object's mesh"
+        " registered by ICP onto its pixels: the renderer's ('registered'), or those the"
+        " project's segmenter finds, as with a real camera ('segmented'); the error is measured",
     )
 
 
