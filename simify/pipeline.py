@@ -49,6 +49,7 @@ class PipelineConfig:
     Attributes:
         task: ``stacking``, ``cantilever`` or ``dominoes`` (real2sim's task block).
         roles: A ``roles.json`` for real2sim (which object is static or the target).
+        completer: real2sim's completion backend (default: real2sim's, ``geometric``).
         driver: ``sim``, ``dry-run`` or ``franka`` for the execution.
         num_envs: Population of the search (default: the search config's 1024).
         generations: Generations of the search (default: the search config's).
@@ -65,6 +66,7 @@ class PipelineConfig:
 
     task: str = "stacking"
     roles: str | None = None
+    completer: str | None = None
     driver: str = "sim"
     num_envs: int | None = None
     generations: int | None = None
@@ -83,6 +85,8 @@ def stage_arguments(capture: Path, out: Path, config: PipelineConfig) -> dict[st
     real2sim = ["real2sim", str(capture), "--out", str(scene), "--task", config.task, "--quiet"]
     if config.roles is not None:
         real2sim += ["--roles", str(config.roles)]
+    if config.completer is not None:
+        real2sim += ["--completer", config.completer]
     search = ["optimize", "Simify-Scene", "--scene", str(scene), "--out", str(out / "search")]
     search += ["--seed", str(config.seed)]
     for flag, value in (

@@ -23,6 +23,9 @@ def add_parser(sub) -> None:
     cmd.add_argument("--out", required=True, help="the job's folder")
     cmd.add_argument("--task", default="stacking", choices=TASK_NAMES)
     cmd.add_argument("--roles", default=None, help="roles.json for real2sim")
+    cmd.add_argument(
+        "--completer", default=None, help="real2sim's completion: geometric (default) or tsdf"
+    )
     cmd.add_argument("--num-envs", type=int, default=None, help="default: the search config's")
     cmd.add_argument("--generations", type=int, default=None, help="default: the search config's")
     cmd.add_argument(
@@ -53,6 +56,7 @@ def cmd_run(args) -> int:
     config = PipelineConfig(
         task=args.task,
         roles=args.roles,
+        completer=args.completer,
         driver=args.driver,
         num_envs=args.num_envs,
         generations=args.generations,
