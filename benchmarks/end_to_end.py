@@ -1,7 +1,9 @@
 """The whole chain, judged in the world the capture came from (issue 15; the paper's Fig. 5/6).
 
 Per layout, a ground-truth world of real YCB scans stands on a table, some turned so that a box
-shows two faces. It is written as a scene of the true meshes and poses
+shows two faces: three Stacking layouts of three graspable objects, three Cantilever layouts of
+a static support and two graspable objects (its roles.json written as a user would, from the
+segment nearest the support). Dominoes has no layout yet: YCB has no ramp. It is written as a scene of the true meshes and poses
 (:func:`real2sim.ground_truth.write_true_scene`) and captured as one noisy RGB-D view by the
 project's renderer and sensor model. Per completion method the chain runs as ``simify run``
 does (:func:`simify.pipeline.run_pipeline`): the project's segmenter (not the renderer's masks),
@@ -23,8 +25,10 @@ validated candidate the executor can plan), then the executor's ``planning``, ``
 ``transfer`` or ``placement``. What the meshes cost a plan shows as its true score below its
 expected one.
 
-    python benchmarks/end_to_end.py [--quick] [--layouts 0 1 2] [--methods geometric tsdf oracle]
-        [--executions 5] [--keep DIR] [--out docs/results/end_to_end.json]
+    python benchmarks/end_to_end.py [--quick] [--tasks stacking cantilever] [--layouts 0 1 2]
+        [--methods geometric tsdf oracle] [--executions 5] [--keep DIR]
+        [--out docs/results/end_to_end.json]
+    python benchmarks/end_to_end.py --table docs/results/end_to_end.json   # the table again
 """
 
 from __future__ import annotations
@@ -39,10 +43,14 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from real2sim.depth_noise import DepthNoise
 from real2sim.ground_truth import reconstruction_f1, write_true_scene
-from real2sim.inputs import write_input
+from real2sim.inputs import load_input, write_input
 from real2sim.physics import PhysicsConfig
+from real2sim.roles import Roles
+from real2sim.segmentation import make_segmenter
 from real2sim.ycb_scenes import build_scene, orbit_camera, render_scene
 from simify.pipeline import PipelineConfig, PipelineError, run_pipeline
 from simify.true_world import execute_in_world, score_in_world
@@ -75,6 +83,25 @@ LAYOUTS = {
         ],
     ],
 }
+LAYOUTS["cantilever"] = [  # object 1 is the static support (ROLES); its edge is +y
+    [
+        ("036_wood_block", 0.0, 0.08, 20),
+        ("061_foam_brick", -0.13, -0.08, 30),
+        ("009_gelatin_box", 0.13, -0.08, 50),
+    ],
+    [
+        ("002_master_chef_can", 0.0, 0.08, 0),
+        ("077_rubiks_cube", -0.13, -0.08, 40),
+        ("061_foam_brick", 0.13, -0.08, 65),
+    ],
+    [
+        ("003_cracker_box", 0.0, 0.08, 25),
+        ("009_gelatin_box", -0.13, -0.08, 20),
+        ("065-a_cups", 0.13, -0.08, 0),
+    ],
+]
+#: Roles by object number per task (roles.json); every other object is movable.
+ROLES = {"cantilever": {1: "static"}}
 #: The quick mode's layout (two boxes: their true collision parts are quick to make).
 QUICK_LAYOUT = [("004_sugar_box", -0.1, 0.0, 35), ("009_gelatin_box", 0.1, 0.02, 60)]
 
@@ -102,10 +129,17 @@ def capture(layout, folder: Path, seed: int):
 def run_layout(task: str, layout, folder: Path, methods, budget: Budget, seed: int) -> list[dict]:
     """The chain of every method on one layout, judged in its true world."""
     world, capture_dir = capture(layout, folder, seed)
+    roles = Roles(roles=dict(ROLES.get(task, {})))
+    roles_file = None
+    if roles.roles:
+        roles_file = folder / "roles.json"
+        seen = capture_roles(capture_dir, world, roles)
+        atomic_write_text(roles_file, json.dumps({"roles": seen}) + "\n")
+    budget = replace(budget, config=replace(budget.config, task=task, roles=roles_file))
     truth = folder / "truth"
     if not (truth / "scene.json").exists():
         start = time.perf_counter()
-        write_true_scene(world, truth, task, physics=budget.physics)
+        write_true_scene(world, truth, task, roles, physics=budget.physics)
         print(f"true scene: {truth} ({time.perf_counter() - start:.0f} s)", flush=True)
     rows = []
     for method in methods:
@@ -116,6 +150,20 @@ def run_layout(task: str, layout, folder: Path, methods, budget: Budget, seed: i
         rows.append(run_method(task, method, capture_dir, truth, job, budget, seed))
         print(row_text(rows[-1]), flush=True)
     return rows
+
+
+def capture_roles(capture_dir: Path, world, roles: Roles) -> dict[str, str]:
+    """roles.json for the capture, as a user writes it from real2sim's mask picture: the
+    segmenter numbers the objects its own way, so each role goes to the segment nearest the
+    true object's place.
+    """
+    found = make_segmenter("geometric").segment(load_input(capture_dir)).objects
+    out = {}
+    for number, role in roles.roles.items():
+        xy = world.objects[number - 1].mesh.bounds.mean(axis=0)[:2]
+        near = min(found, key=lambda o: float(np.linalg.norm(o.points[:, :2].mean(0) - xy)))
+        out[str(near.number)] = role
+    return out
 
 
 def run_method(task, method, capture_dir, truth, job, budget: Budget, seed: int) -> dict:
@@ -130,6 +178,7 @@ def run_method(task, method, capture_dir, truth, job, budget: Budget, seed: int)
     row["chain_seconds"] = round(time.perf_counter() - start, 1)
     row["reconstruction"] = reconstruction_f1(job / "scene", truth)
     plan = load_plan(job / "search" / "plan.json")
+    row["planned"] = len(plan["objects"])
     row["expected"] = plan["expected"]["task_score_mean"]
     row["evaluated"] = summary.get("evaluated_score")
     row["feasible"] = plan.get("feasibility", {}).get("ok")
@@ -165,7 +214,7 @@ def _execution(plan, pairing, seed: int) -> dict:
 
 def failure_stage(row: dict, execution: dict) -> str | None:
     """The first stage that lost an execution (None: every object placed)."""
-    if execution["placed"] == row["reconstruction"]["objects"]:
+    if execution["placed"] == row["planned"]:
         return None
     if row.get("feasible") is False:
         return "search"
@@ -177,13 +226,55 @@ def row_text(row: dict) -> str:
     if "true" not in row:
         return f"{row['task']} {row['method']}: failed at {row['failure']}"
     runs = row["executions"]
-    placed = sum(e["placed"] == row["reconstruction"]["objects"] for e in runs)
+    placed = sum(e["placed"] == row["planned"] for e in runs)
     scores = [e["executed_score"] or 0.0 for e in runs]
     return (
         f"{row['task']} {row['method']}: found {row['reconstruction']['found']}/"
         f"{row['reconstruction']['objects']}, F1 {row['reconstruction']['mean_f1']:.3f},"
         f" expected {row['expected']:.1f} %, true {row['true']['task_score_mean']:.1f} %,"
         f" executed {sum(scores) / max(len(scores), 1):.1f} % (all placed {placed}/{len(runs)})"
+    )
+
+
+def planned(row: dict) -> int:
+    """Objects the row's plan places (every object but the task's static ones)."""
+    if "planned" in row:
+        return row["planned"]
+    return row["reconstruction"]["objects"] - len(ROLES.get(row["task"], {}))
+
+
+def markdown_table(rows: list[dict]) -> str:
+    """Per task and method over the layouts: the issue's table, in markdown."""
+    lines = ["| task | method | found / true | F1@1cm | expected | true | executed | all placed"
+             " | failures |", "|---|---|---:|---:|---:|---:|---:|---:|---|"]  # fmt: skip
+    for task in dict.fromkeys(r["task"] for r in rows):
+        for method in dict.fromkeys(r["method"] for r in rows if r["task"] == task):
+            group = [r for r in rows if (r["task"], r["method"]) == (task, method)]
+            lines.append(_table_row(task, method, group))
+    return "\n".join(lines)
+
+
+def _table_row(task: str, method: str, group: list[dict]) -> str:
+    done = [r for r in group if "true" in r]
+    runs = [(e, r) for r in done for e in r["executions"]]
+    placed = sum(e["placed"] == planned(r) for e, r in runs)
+    stages = [e["failure"] or "placement" for e, r in runs if e["placed"] != planned(r)]
+    stages += ["segmentation"] * (len(group) - len(done))
+    failures = ", ".join(f"{s} {stages.count(s)}" for s in dict.fromkeys(stages)) or "none"
+    found = sum(r["reconstruction"]["found"] for r in done)
+    true = sum(r["reconstruction"]["objects"] for r in done)
+
+    def mean(values) -> float:
+        values = list(values)
+        return sum(values) / max(len(values), 1)
+
+    executed = mean(e["executed_score"] if e["placed"] == planned(r) else 0.0 for e, r in runs)
+    return (
+        f"| {task} | {method} | {found} / {true} |"
+        f" {mean(r['reconstruction']['mean_f1'] for r in done):.3f} |"
+        f" {mean(r['expected'] for r in done):.1f} % |"
+        f" {mean(r['true']['task_score_mean'] for r in done):.1f} % | {executed:.1f} % |"
+        f" {placed} / {len(runs)} | {failures} |"
     )
 
 
@@ -202,14 +293,19 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="one small layout, a short search")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--keep", default=None, help="keep the jobs' folders here (and reuse)")
+    parser.add_argument("--tasks", nargs="+", default=list(LAYOUTS), choices=list(LAYOUTS))
     parser.add_argument("--layouts", type=int, nargs="+", default=None, help="default: all")
     parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     parser.add_argument("--executions", type=int, default=5, help="executions per plan")
     parser.add_argument("--out", default=str(RESULTS / "end_to_end.json"))
+    parser.add_argument("--table", default=None, help="print a result JSON's table; run nothing")
     args = parser.parse_args()
+    if args.table:
+        print(markdown_table(json.loads(Path(args.table).read_text())["rows"]))
+        return
     budget = budget_of(args)
     root = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="simify-e2e-"))
-    layouts = {"stacking": [QUICK_LAYOUT]} if args.quick else LAYOUTS
+    layouts = {"stacking": [QUICK_LAYOUT]} if args.quick else {t: LAYOUTS[t] for t in args.tasks}
     rows = []
     for task, task_layouts in layouts.items():
         for i, layout in enumerate(task_layouts):
@@ -217,8 +313,10 @@ def main() -> None:
                 for row in run_layout(task, layout, root / f"{task}_{i}", args.methods, budget,
                                       args.seed):  # fmt: skip
                     rows.append({**row, "layout": i})
-    result = {"quick": args.quick, "executions": budget.executions, "rows": rows}
-    atomic_write_text(args.out, json.dumps(result, indent=2) + "\n")
+                # written after every layout: a long run's finished layouts are kept
+                result = {"quick": args.quick, "executions": budget.executions, "rows": rows}
+                atomic_write_text(args.out, json.dumps(result, indent=2) + "\n")
+    print(markdown_table(rows))
     print(f"wrote {args.out}")
 
 
