@@ -214,7 +214,7 @@ def _execution(plan, pairing, seed: int) -> dict:
 
 def failure_stage(row: dict, execution: dict) -> str | None:
     """The first stage that lost an execution (None: every object placed)."""
-    if execution["placed"] == row["planned"]:
+    if execution["placed"] == planned(row):
         return None
     if row.get("feasible") is False:
         return "search"
@@ -258,7 +258,7 @@ def _table_row(task: str, method: str, group: list[dict]) -> str:
     done = [r for r in group if "true" in r]
     runs = [(e, r) for r in done for e in r["executions"]]
     placed = sum(e["placed"] == planned(r) for e, r in runs)
-    stages = [e["failure"] or "placement" for e, r in runs if e["placed"] != planned(r)]
+    stages = [failure_stage(r, e) for e, r in runs if e["placed"] != planned(r)]
     stages += ["segmentation"] * (len(group) - len(done))
     failures = ", ".join(f"{s} {stages.count(s)}" for s in dict.fromkeys(stages)) or "none"
     found = sum(r["reconstruction"]["found"] for r in done)
