@@ -3,12 +3,13 @@
 Per layout, a ground-truth world of real YCB scans stands on a table, some turned so that a box
 shows two faces: three Stacking layouts of three graspable objects, three Cantilever layouts of
 a static support and two graspable objects (its roles.json written as a user would, from the
-segment nearest the support). Dominoes has no layout yet: YCB has no ramp. It is written as a scene of the true meshes and poses
-(:func:`real2sim.ground_truth.write_true_scene`) and captured as one noisy RGB-D view by the
-project's renderer and sensor model. Per completion method the chain runs as ``simify run``
-does (:func:`simify.pipeline.run_pipeline`): the project's segmenter (not the renderer's masks),
-the completion, the task's search config with its feasibility stage, the evaluation in the
-reconstructed scene. ``oracle`` skips real2sim: its scene is the true one (the upper bound).
+segment nearest the support). Dominoes has no layout yet: YCB has no ramp. The world is written
+as a scene of the true meshes and poses (:func:`real2sim.ground_truth.write_true_scene`) and
+captured as one noisy RGB-D view by the project's renderer and sensor model. Per completion
+method the chain runs as ``simify run`` does (:func:`simify.pipeline.run_pipeline`): the
+project's segmenter (not the renderer's masks), the completion, the task's search config with
+its feasibility stage, the evaluation in the reconstructed scene. ``oracle`` skips real2sim:
+its scene is the true one (the upper bound).
 Then, in the true world:
 
 - the reconstructed objects are paired with the true ones (by position) and every pair's mesh

@@ -1,4 +1,3 @@
-
 import numpy as np
 import pytest
 from transforms3d.quaternions import quat2mat

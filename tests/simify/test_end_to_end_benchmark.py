@@ -16,8 +16,9 @@ STAGES = {None, "search", "planning", "grasp", "transfer", "placement"}
 
 def test_the_quick_benchmark_runs_the_chain_into_the_true_world(tmp_path):
     out = tmp_path / "end_to_end.json"
-    command = [sys.executable, str(ROOT / "benchmarks" / "end_to_end.py"), "--quick",
-               "--methods", "geometric", "--keep", str(tmp_path / "jobs"), "--out", str(out)]  # fmt: skip
+    script = str(ROOT / "benchmarks" / "end_to_end.py")
+    command = [sys.executable, script, "--quick", "--methods", "geometric",
+               "--keep", str(tmp_path / "jobs"), "--out", str(out)]  # fmt: skip
     done = subprocess.run(command, capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     (row,) = json.loads(out.read_text())["rows"]
