@@ -177,17 +177,18 @@ def run_method(task, method, capture_dir, truth, job, budget: Budget, seed: int)
     except PipelineError as exc:
         return {**row, "failure": "segmentation", "error": str(exc)}
     row["chain_seconds"] = round(time.perf_counter() - start, 1)
-    row["reconstruction"] = reconstruction_f1(job / "scene", truth)
+    found, true_scene = load_scene(job / "scene"), load_scene(truth)
+    row["reconstruction"] = reconstruction_f1(found, true_scene)
     plan = load_plan(job / "search" / "plan.json")
     row["planned"] = len(plan["objects"])
     row["expected"] = plan["expected"]["task_score_mean"]
     row["evaluated"] = summary.get("evaluated_score")
     row["feasible"] = plan.get("feasibility", {}).get("ok")
-    pairing = match_scenes(load_scene(job / "scene"), load_scene(truth))
+    pairing = match_scenes(found, true_scene)
     if not pairing.complete:
         return {**row, "failure": "segmentation"}
     row["true"] = score_in_world(
-        plan, pairing, job / "scene", truth, repeats=budget.world_repeats, seed=12345 + seed
+        plan, pairing, truth, repeats=budget.world_repeats, seed=12345 + seed
     )
     row["executions"] = [_execution(plan, pairing, seed + k) for k in range(budget.executions)]
     row["failures"] = [failure_stage(row, e) for e in row["executions"]]
@@ -208,7 +209,6 @@ def _execution(plan, pairing, seed: int) -> dict:
          "perception_error": o["perception_error"]}
         for o in data["objects"]
     ]  # fmt: skip
-    out["looks"] = data.get("looks")
     out["seconds"] = round(time.perf_counter() - start, 1)
     return out
 

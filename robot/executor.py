@@ -153,6 +153,16 @@ def base_pose(x: float, y: float, yaw: float, z: float = 0.0) -> np.ndarray:
     return np.array([x, y, z, math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
 
 
+def planned_base_pose(
+    plan: dict[str, Any], table_z: float, given: tuple[float, float, float] | None = None
+) -> np.ndarray | None:
+    """Where the arm stands for a plan: ``given`` ``(x, y, yaw)``, else where the plan's
+    feasibility check planned, else None (the executor chooses: :func:`choose_base_pose`).
+    """
+    chosen = given if given is not None else plan.get("feasibility", {}).get("base_pose")
+    return None if chosen is None else base_pose(*chosen, z=table_z)
+
+
 def choose_base_pose(scene: SceneSpec, goals: dict[str, np.ndarray]) -> np.ndarray:
     """Where to stand the arm: close to every pick and place, clear of every object.
 
@@ -280,21 +290,25 @@ class Executor:
             self.config.perception,
         )
 
-    def _world(self):
-        """The driver's world (a correspondence whose truth it simulates), or None."""
-        return getattr(self.driver, "world", None)
+    def _simulated(self) -> tuple[SceneSpec, Callable[[str], np.ndarray]]:
+        """The scene the driver simulates and how to read its bodies: a driver's world (the
+        sim driver's true scene, ``world_pose``), else the executor's own at ``object_pose``.
+        """
+        scene = getattr(self.driver, "world_scene", None)
+        if scene is None or not hasattr(self.driver, "world_pose"):
+            return self.scene, self.driver.object_pose
+        return scene, self.driver.world_pose
 
     def _check_world(self) -> None:
         """Refuse the renderer's masks of a world whose bodies are not the executor's objects."""
-        world = self._world()
-        if self.config.perception != "registered" or world is None:
+        world = self._simulated()[0]
+        if self.config.perception != "registered" or same_scene(world, self.scene):
             return
-        if not same_scene(world.truth, self.scene):
-            raise ValueError(
-                "perception 'registered' takes each object's pixels from the renderer's ids,"
-                f" which are the world's bodies ({world.truth.name!r}), not the plan's"
-                f" objects ({self.scene.name!r}): use perception 'segmented'"
-            )
+        raise ValueError(
+            "perception 'registered' takes each object's pixels from the renderer's ids,"
+            f" which are the world's bodies ({world.name!r}), not the plan's"
+            f" objects ({self.scene.name!r}): use perception 'segmented'"
+        )
 
     def _registered(self, goals: dict[str, np.ndarray], base: np.ndarray) -> RegisteredPoses:
         """A registered-frame perception whose camera draws what the driver simulates."""
@@ -303,10 +317,7 @@ class Executor:
             targets = [o.initial_pose.as_array()[:3] for o in self.scene.movable]
             targets += [g[:3] for g in goals.values()]
             camera_pose = scene_camera(np.array(targets), base, self.scene.table.top_z)
-        scene, poses = self.scene, self.driver.object_pose
-        world_scene = getattr(self.driver, "world_scene", None)
-        if world_scene is not None and hasattr(self.driver, "world_pose"):
-            scene, poses = world_scene, self.driver.world_pose
+        scene, poses = self._simulated()
         camera = SimCamera(scene, poses, camera_pose, seed=self.config.seed)
         masks = "renderer" if self.config.perception == "registered" else "segmenter"
         return RegisteredPoses(self.scene, camera, masks, seed=self.config.seed)
@@ -459,10 +470,7 @@ class Executor:
         """
         if not self.observes:
             return None, None
-        scene, pose = self.scene, self.driver.object_pose
-        world = self._world()
-        if world is not None:
-            scene, pose = world.truth, self.driver.world_pose
+        scene, pose = self._simulated()
         task = make_task(scene)
         poses = np.stack([pose(o.name) for o in scene.dynamic])[None]
         fell = poses[..., 2] < scene.table.top_z - 0.05

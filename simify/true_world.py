@@ -18,24 +18,21 @@ from typing import Any
 import numpy as np
 
 from simify.envs import make_env
-from simify_gym.codec import Arrangement
+from simify_gym.codec import Arrangement, ArrangementCodec
 from simify_scene.correspondence import SceneCorrespondence
 from simify_scene.plan_format import plan_drop_gap
 
 
-def world_goals(
-    plan: dict[str, Any], pairing: SceneCorrespondence, found_dir: str | Path
-) -> tuple[list[str], np.ndarray]:
+def world_goals(plan: dict[str, Any], pairing: SceneCorrespondence) -> tuple[list[str], np.ndarray]:
     """The plan's order as true names, and each one's goal pose in its true frame.
 
     Args:
-        plan: A plan of the found scene.
+        plan: A plan of the found scene (``pairing.found``).
         pairing: The found scene against the true one.
-        found_dir: The found scene's folder (a drop plan's gaps are decoded in its env).
 
     Returns:
         ``(names, poses)``: true names in placement order, ``(M, 7)`` goal poses (z: the gap
-        for a drop plan).
+        for a drop plan, decoded from its action by the found scene's codec).
 
     Raises:
         ValueError: A planned object with no true body.
@@ -47,21 +44,16 @@ def world_goals(
     goals = np.array([[*o["goal_pose"]["p"], *o["goal_pose"]["q"]] for o in plan["objects"]])
     poses = np.stack([pairing.to_true(n, g) for n, g in zip(names, goals)])
     if plan["height_mode"] == "drop":
-        env = make_env("Simify-Scene", str(found_dir), num_envs=1, num_workers=1,
-                       height_mode="drop", drop_gap=plan_drop_gap(plan))  # fmt: skip
-        try:
-            decoded = env.decode(np.asarray(plan["action"], dtype=np.float64)[None])
-            movable = [o.name for o in env.scene_spec.movable]
-            poses[:, 2] = [decoded.poses[0, movable.index(n), 2] for n in names]
-        finally:
-            env.close()
+        codec = ArrangementCodec(pairing.found, "drop", plan_drop_gap(plan))
+        decoded = codec.decode(np.asarray(plan["action"], dtype=np.float64)[None])
+        movable = [o.name for o in pairing.found.movable]
+        poses[:, 2] = [decoded.poses[0, movable.index(n), 2] for n in names]
     return [pairing.true_name(n) for n in names], poses
 
 
 def score_in_world(
     plan: dict[str, Any],
     pairing: SceneCorrespondence,
-    found_dir: str | Path,
     truth_dir: str | Path,
     *,
     repeats: int = 2048,
@@ -74,7 +66,6 @@ def score_in_world(
     Args:
         plan: A plan of the found scene.
         pairing: The found scene against the true one.
-        found_dir: The found scene's folder.
         truth_dir: The true scene's folder.
         repeats: Noisy rollouts.
         seed: Seed of the noise.
@@ -85,7 +76,7 @@ def score_in_world(
         ``task_score_mean`` / ``task_score_std`` (%, of the true scene's score range),
         ``rollouts`` and ``failed`` (share of rollouts that failed: rejected, fell, unsettled).
     """
-    names, poses = world_goals(plan, pairing, found_dir)
+    names, poses = world_goals(plan, pairing)
     noise = plan["placement_noise"]
     env = make_env(
         "Simify-Scene", str(truth_dir), num_envs=min(num_envs, repeats), num_workers=num_workers,
@@ -146,11 +137,10 @@ def execute_in_world(
         many objects) and ``failure`` (the stage of the first failed object, or None).
     """
     from robot.drivers.sim import SimDriver
-    from robot.executor import ExecuteConfig, Executor, base_pose
+    from robot.executor import ExecuteConfig, Executor, planned_base_pose
 
     found = pairing.found
-    chosen = plan.get("feasibility", {}).get("base_pose")
-    base = None if chosen is None else base_pose(*chosen, z=found.table.top_z)
+    base = planned_base_pose(plan, found.table.top_z)
     config = ExecuteConfig(seed=seed, perception=perception)
     report = Executor(found, SimDriver(world=pairing), base, config, log=log).run(plan)
     data = report.to_dict()

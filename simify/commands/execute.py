@@ -92,7 +92,7 @@ def cmd_execute(args) -> int:
     """Execute; bad input exits with status 2 and a line naming what is wrong."""
     from robot.drivers import make_driver
     from robot.drivers.base import DriverError
-    from robot.executor import ExecuteConfig, Executor, base_pose
+    from robot.executor import ExecuteConfig, Executor, planned_base_pose
     from robot.perception import parse_perception_noise
     from simify_scene.errors import FileFieldError
     from simify_scene.files import atomic_write_text
@@ -109,10 +109,7 @@ def cmd_execute(args) -> int:
         kwargs = {}
         if args.driver == "dry-run":
             kwargs["path"] = out / "trajectories.json"
-        base = None
-        chosen = plan.get("feasibility", {}).get("base_pose")  # where the plan was checked
-        if args.base_pose is not None or chosen is not None:
-            base = base_pose(*(args.base_pose or chosen), z=scene.table.top_z)
+        base = planned_base_pose(plan, scene.table.top_z, args.base_pose)
         if args.driver == "franka":
             if args.base_pose is None or args.host is None:
                 raise ValueError("the franka driver needs --host and --base-pose (the arm's place)")

@@ -71,6 +71,15 @@ def _registered(scene, truth, masks="renderer", seed=0, **kwargs):
     return RegisteredPoses(scene, _camera(scene, truth, seed, **kwargs), masks, seed=seed)
 
 
+def _assert_found(perceive, scene, truth, surface: float, position: float) -> None:
+    """Every movable object's estimate within ``surface`` (ADD-S) and ``position`` (m)."""
+    for obj in scene.movable:
+        estimate = perceive(obj.name)
+        error = pose_surface_error(obj.visual, estimate, truth[obj.name])
+        assert error < surface, (obj.name, error)
+        assert np.linalg.norm(estimate[:3] - truth[obj.name][:3]) < position, obj.name
+
+
 @pytest.mark.parametrize("masks", MASKS)
 def test_registered_poses_track_moved_and_fallen_objects(stacking, masks):
     scene = stacking
@@ -89,11 +98,7 @@ def test_registered_poses_track_moved_and_fallen_objects(stacking, masks):
     truth["glass_bottle"] = fallen
     perceive = _registered(scene, truth, masks, seed=1)
     perceive.look()
-    for obj in scene.movable:
-        estimate = perceive(obj.name)
-        error = pose_surface_error(obj.visual, estimate, truth[obj.name])
-        assert error < 0.002, (obj.name, error)
-        assert np.linalg.norm(estimate[:3] - truth[obj.name][:3]) < 0.005, obj.name
+    _assert_found(perceive, scene, truth, surface=0.002, position=0.005)
     # the looks record what was seen and how well it fitted
     assert {look["name"] for look in perceive.looks} >= {o.name for o in scene.movable}
     assert all(look["points"] >= 50 and look["fitness"] > 0.9 for look in perceive.looks)
@@ -154,11 +159,7 @@ def test_segmented_poses_of_a_roll_stacked_on_a_box(stacking, merged):
     perceive = RegisteredPoses(scene, camera, "segmenter", seed=1)
     perceive.expect("tape_roll", meant)  # where the executor placed it
     perceive.look()
-    for obj in scene.movable:
-        estimate = perceive(obj.name)
-        error = pose_surface_error(obj.visual, estimate, truth[obj.name])
-        assert error < 0.001, (obj.name, error)
-        assert np.linalg.norm(estimate[:3] - truth[obj.name][:3]) < 0.003, obj.name
+    _assert_found(perceive, scene, truth, surface=0.001, position=0.003)
     looks = {look["name"]: look for look in perceive.looks}
     assert looks["glass_bottle"]["source"] == "segment"
     if merged:

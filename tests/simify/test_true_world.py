@@ -34,7 +34,7 @@ def searched(tmp_path_factory):
 def test_goals_move_into_the_true_frames_with_the_drop_gaps(searched):
     plan, pairing, found = searched
     assert plan["height_mode"] == "drop"
-    names, poses = world_goals(plan, pairing, found.root)
+    names, poses = world_goals(plan, pairing)
     assert names == [RENAME_BACK[o["name"]] for o in plan["objects"]]
     for obj, pose in zip(plan["objects"], poses):
         goal = np.array([*obj["goal_pose"]["p"], *obj["goal_pose"]["q"]])
@@ -47,8 +47,7 @@ def test_goals_move_into_the_true_frames_with_the_drop_gaps(searched):
 
 def test_the_true_score_of_a_plan_whose_meshes_are_true_is_its_own(searched):
     plan, pairing, found = searched
-    true = score_in_world(plan, pairing, found.root, builtin_scene_dir("stacking"),
-                          repeats=64, num_envs=32)  # fmt: skip
+    true = score_in_world(plan, pairing, builtin_scene_dir("stacking"), repeats=64, num_envs=32)
     assert true["rollouts"] == 64
     # the same meshes a few mm apart: the true world scores what the search expected
     assert abs(true["task_score_mean"] - plan["expected"]["task_score_mean"]) < 12.0
@@ -60,7 +59,7 @@ def test_a_plan_with_an_object_the_world_lacks_is_refused(searched):
     lost = match_scenes(found, pairing.truth, gate=0.0038)  # the tape roll moved 4 mm
     assert lost.unmatched_found == ["object_3"]
     with pytest.raises(ValueError, match="object_3"):
-        world_goals(plan, lost, found.root)
+        world_goals(plan, lost)
 
 
 RENAME_BACK = {v: k for k, v in RENAME.items()}
