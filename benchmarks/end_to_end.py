@@ -3,12 +3,14 @@
 Per layout, a ground-truth world of real YCB scans stands on a table, some turned so that a box
 shows two faces: three Stacking layouts of three graspable objects, three Cantilever layouts of
 a static support and two graspable objects (its roles.json written as a user would, from the
-segment nearest the support). Dominoes has no layout yet: YCB has no ramp. The world is written
-as a scene of the true meshes and poses (:func:`real2sim.ground_truth.write_true_scene`) and
-captured as one noisy RGB-D view by the project's renderer and sensor model. Per completion
-method the chain runs as ``simify run`` does (:func:`simify.pipeline.run_pipeline`): the
-project's segmenter (not the renderer's masks), the completion, the task's search config with
-its feasibility stage, the evaluation in the reconstructed scene. ``oracle`` skips real2sim:
+segment nearest the support), and three Dominoes layouts of a tall target and two graspable
+objects, on the flat table (YCB has no ramp: the objects are dropped onto the target). The
+world is written as a scene of the true meshes and poses
+(:func:`real2sim.ground_truth.write_true_scene`) and captured as one noisy RGB-D view by the
+project's renderer and sensor model. Per completion method the chain runs as ``simify run``
+does (:func:`simify.pipeline.run_pipeline`): the project's segmenter (not the renderer's
+masks), the completion, the task's search config with its feasibility stage, the evaluation
+in the reconstructed scene. ``oracle`` skips real2sim:
 its scene is the true one (the upper bound).
 Then, in the true world:
 
@@ -26,7 +28,8 @@ validated candidate the executor can plan), then the executor's ``planning``, ``
 ``transfer`` or ``placement``. What the meshes cost a plan shows as its true score below its
 expected one.
 
-    python benchmarks/end_to_end.py [--quick] [--tasks stacking cantilever] [--layouts 0 1 2]
+    python benchmarks/end_to_end.py [--quick] [--tasks stacking cantilever dominoes]
+        [--layouts 0 1 2]
         [--methods geometric tsdf oracle] [--executions 5] [--keep DIR]
         [--out docs/results/end_to_end.json]
     python benchmarks/end_to_end.py --table docs/results/end_to_end.json   # the table again
@@ -101,8 +104,25 @@ LAYOUTS["cantilever"] = [  # object 1 is the static support (ROLES); its edge is
         ("065-a_cups", 0.13, -0.08, 0),
     ],
 ]
+LAYOUTS["dominoes"] = [  # object 1 is the target (ROLES): tall, narrow, easy to knock over
+    [
+        ("006_mustard_bottle", 0.08, 0.0, 30),
+        ("010_potted_meat_can", -0.12, 0.1, 20),
+        ("005_tomato_soup_can", -0.12, -0.1, 0),
+    ],
+    [
+        ("021_bleach_cleanser", 0.08, 0.0, 60),
+        ("061_foam_brick", -0.12, 0.1, 30),
+        ("009_gelatin_box", -0.12, -0.1, 45),
+    ],
+    [
+        ("004_sugar_box", 0.08, 0.0, 20),
+        ("005_tomato_soup_can", -0.12, 0.1, 0),
+        ("061_foam_brick", -0.12, -0.1, 50),
+    ],
+]
 #: Roles by object number per task (roles.json); every other object is movable.
-ROLES = {"cantilever": {1: "static"}}
+ROLES = {"cantilever": {1: "static"}, "dominoes": {1: "target"}}
 #: The quick mode's layout (two boxes: their true collision parts are quick to make).
 QUICK_LAYOUT = [("004_sugar_box", -0.1, 0.0, 35), ("009_gelatin_box", 0.1, 0.02, 60)]
 

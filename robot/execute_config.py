@@ -48,6 +48,9 @@ class ExecuteConfig:
             and plans again without the grasps that failed.
         approach_force: Contact force (N) on the hand that stops an approach; None: approaches
             are not guarded.
+        symmetric_goals: Goals tried per object, nearest the object's orientation first: the
+            plan's and its half-turned twins, which fill the same space (a can upright
+            instead of upside down; :mod:`robot.object_shape`). 0: the plan's goal only.
     """
 
     speed: float = 0.5
@@ -63,11 +66,16 @@ class ExecuteConfig:
     camera_pose: np.ndarray | None = None
     grasp_attempts: int = 2
     approach_force: float | None = 30.0
+    symmetric_goals: int = 2
 
     def __post_init__(self) -> None:
         if int(self.grasp_attempts) != self.grasp_attempts or self.grasp_attempts < 1:
             raise ValueError(
                 f"grasp_attempts must be a positive integer, got {self.grasp_attempts}"
+            )
+        if int(self.symmetric_goals) != self.symmetric_goals or self.symmetric_goals < 0:
+            raise ValueError(
+                f"symmetric_goals must be a non-negative integer, got {self.symmetric_goals}"
             )
         if self.perception not in PERCEPTIONS:
             raise ValueError(

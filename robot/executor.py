@@ -67,6 +67,9 @@ class ObjectOutcome:
             ``position_m`` and ``surface_m`` (ADD-S), and the ``seconds`` the look took (not
             part of ``planning_seconds``); None when the executor perceives the driver's poses
             themselves.
+        symmetry: ``""`` when the object went to the plan's goal, else the axis of the half
+            turn that gave the twin goal it went to (see :mod:`robot.object_shape`).
+        goal: ``(7,)`` the release pose planned to, None before planning.
     """
 
     name: str
@@ -82,6 +85,8 @@ class ObjectOutcome:
     planning_failures: list[str] = field(default_factory=list)
     attempts: int = 1
     earlier_failures: list[str] = field(default_factory=list)
+    symmetry: str = ""
+    goal: np.ndarray | None = field(default=None, repr=False)
     #: The failure can be tried again with another grasp (the hand backed out, or let go).
     retry: bool = field(default=False, repr=False)
 
@@ -101,6 +106,8 @@ class ObjectOutcome:
             "attempts": self.attempts,
             "earlier_failures": list(self.earlier_failures),
             "release_offset_m": None if self.release_offset is None else list(self.release_offset),
+            "symmetry": self.symmetry,
+            "goal_pose": None if self.goal is None else [float(v) for v in self.goal],
         }
 
 
@@ -352,7 +359,7 @@ class Executor:
         outcome.attempts, outcome.earlier_failures = attempt, earlier
         outcome.planning_seconds = planning
         if outcome.ok and isinstance(self.perceive, RegisteredPoses):
-            self.perceive.expect(name, goals[name])  # the next look starts from where it was put
+            self.perceive.expect(name, outcome.goal)  # the next look starts where it was put
         return outcome, motion, q
 
     def _attempt(self, planner: Planner, name: str, goals: dict, q: np.ndarray, failed: list):
@@ -369,9 +376,10 @@ class Executor:
             )
         else:
             outcome, q = self._execute(
-                planner, found.motion, name, poses[name], goals[name], found.counts, found.seconds
+                planner, found.motion, name, poses[name], found.goal, found.counts, found.seconds
             )
         outcome.perception_error, outcome.planning_failures = seen, found.failures
+        outcome.symmetry, outcome.goal = found.symmetry, found.goal
         return outcome, found.motion, q, found.grasp
 
     def _execute(self, planner, motion: ObjectMotion, name, pick, goal, counts, planning):

@@ -109,11 +109,11 @@ def _check_from(scene, plan, goals, base: np.ndarray, config: ExecuteConfig) -> 
         ok = found.motion is not None
         out.objects.append(
             {"name": name, "ok": ok, "reason": found.failure, "grasps": list(found.counts),
-             "seconds": found.seconds}
+             "seconds": found.seconds, "symmetry": found.symmetry}
         )  # fmt: skip
         if not ok:
             out.ok = False
             break
-        poses[name] = goals[name]  # as if it came to rest where it was released
+        poses[name] = found.goal  # as if it came to rest where it was released
         q = found.motion.segments[-1].trajectory.qpos[-1]
     return out

@@ -27,6 +27,7 @@ from robot.motion import (
     plan_pick_and_place,
     table_box,
 )
+from robot.object_shape import equivalent_goals, grasp_surface, half_turn_symmetries
 from robot.trajectory import ObjectMotion
 from simify_scene.scene_format import SceneSpec
 
@@ -50,6 +51,9 @@ class PickPlan:
         counts: Grasps sampled / collision-free / tried by the planner.
         failures: Each tried grasp's failure, with its planning time.
         seconds: Wall time, grasp sampling included.
+        goal: ``(7,)`` the release pose planned to: the plan's goal or a half-turned twin of
+            it (at a failure: the one preferred).
+        symmetry: ``""`` for the plan's goal, else the twin's half-turn axis.
     """
 
     motion: ObjectMotion | None
@@ -58,6 +62,8 @@ class PickPlan:
     counts: tuple[int, int, int]
     failures: list[str] = field(default_factory=list)
     seconds: float = 0.0
+    goal: np.ndarray | None = None
+    symmetry: str = ""
 
 
 def object_obstacles(
@@ -108,6 +114,11 @@ def plan_pick(
 ) -> PickPlan:
     """Plan the pick-and-place of object ``name`` from ``poses[name]`` to ``goal``.
 
+    Grasps are sampled on the object's grasp surface (:func:`robot.object_shape.grasp_surface`).
+    The goal may be replaced by a half-turned twin that fills the same space
+    (:func:`robot.object_shape.equivalent_goals`, nearest the object's orientation first,
+    at most ``config.symmetric_goals`` of them); :attr:`PickPlan.goal` is the one planned.
+
     Args:
         planner: The robot (its world is replaced).
         scene: The scene (meshes, convex parts, the table).
@@ -120,16 +131,35 @@ def plan_pick(
     """
     t0 = time.perf_counter()
     obj = scene.object(name)
-    pick = poses[name]
-    obstacles, pick_parts = object_obstacles(scene, poses, skip=name)
-    _, place_parts = object_obstacles(scene, {**poses, name: goal}, skip=name)
     grasps = sample_grasps(
-        obj.visual,
+        grasp_surface(obj),
         num_samples=config.grasp_samples,
         seed=config.seed,
         center_of_mass=obj.center_of_mass,
     )
     grasps = [g for g in grasps if not _among(g, failed)]
+    goals = [(np.asarray(goal, dtype=float), "")]
+    if config.symmetric_goals > 0:
+        twins = equivalent_goals(goal, poses[name], half_turn_symmetries(obj))
+        goals = twins[: config.symmetric_goals]
+    first = None
+    for option, axis in goals:
+        out = _plan_to(planner, scene, obj, poses, option, q, config, grasps)
+        out.goal, out.symmetry = option, axis
+        if out.motion is not None:
+            break
+        first = first or out
+    else:
+        out = first  # the failure at the preferred goal
+    out.seconds = time.perf_counter() - t0
+    return out
+
+
+def _plan_to(planner, scene, obj, poses, goal, q, config: ExecuteConfig, grasps) -> PickPlan:
+    """:func:`plan_pick` to one goal with the grasps sampled."""
+    name, pick = obj.name, poses[obj.name]
+    obstacles, pick_parts = object_obstacles(scene, poses, skip=name)
+    _, place_parts = object_obstacles(scene, {**poses, name: goal}, skip=name)
     free = filter_pick_place(grasps, pick, pick_parts, goal, place_parts, table_z=scene.table.top_z)
     planner.set_obstacles(obstacles)  # the reachability checks see this object's world
     reach = SeededReach(planner.ik, READY)
@@ -155,5 +185,4 @@ def plan_pick(
             break
         out.failure = str(result)
         out.failures.append(f"{out.failure} ({time.perf_counter() - tic:.2f} s)")
-    out.seconds = time.perf_counter() - t0
     return out
