@@ -621,3 +621,40 @@ def test_a_mug_with_its_handle_and_a_bottle_are_one_object(name, yaw):
     assert len(seg.objects) == 2, [len(o.points) for o in seg.objects]
     seen = (shot.instance == 1) & shot.noisy.valid
     assert max(o.masks[0][seen].mean() for o in seg.objects) > 0.95
+
+
+def _touching(first: str, second: str, axis: int) -> list[tuple[str, float, float, float]]:
+    """``second`` standing 1 mm from ``first`` along x (0) or y (1), both square to the axes."""
+    from real2sim.ycb_scenes import load_object
+
+    gap = (load_object(first).extents[axis] + load_object(second).extents[axis]) / 2 + 0.001
+    at = [0.0, 0.0]
+    at[axis] = gap
+    return [(first, 0.0, 0.0, 0.0), (second, at[0], at[1], 0.0)]
+
+
+@pytest.mark.parametrize(
+    ("first", "second", "axis", "colours"),
+    [
+        ("004_sugar_box", "005_tomato_soup_can", 0, True),
+        ("004_sugar_box", "005_tomato_soup_can", 1, True),  # the can half behind the box
+        ("010_potted_meat_can", "009_gelatin_box", 0, True),
+        ("061_foam_brick", "009_gelatin_box", 0, False),  # depth alone: the heights differ
+    ],
+)
+def test_two_ycb_objects_that_touch_stay_two(first, second, axis, colours):
+    from real2sim.depth_noise import DepthNoise
+    from real2sim.ycb_scenes import build_scene, orbit_camera, render_scene
+
+    scene = build_scene(_touching(first, second, axis))
+    camera = orbit_camera((0.0, 0.0, 0.06), distance=0.75, elevation_deg=45.0)
+    shot = render_scene(scene, camera, DepthNoise(), rng=0)
+    seg = make_segmenter("geometric", split_colors=colours).segment([shot.noisy])
+    assert len(seg.objects) == 2, [len(o.points) for o in seg.objects]
+    owners = []
+    for instance in (1, 2):
+        seen = (shot.instance == instance) & shot.noisy.valid
+        cover = [o.masks[0][seen].mean() for o in seg.objects]
+        owners.append(int(np.argmax(cover)))
+        assert max(cover) > 0.8, (instance, cover)
+    assert owners[0] != owners[1]  # each object its own segment
