@@ -243,8 +243,9 @@ class RegisteredPoses:
         prior = self._prior[name]
         if len(points) < MIN_POINTS:
             return prior.copy(), float("nan")
-        fit = self._register(self.scene.object(name).visual, points, prior)
-        return matrix_to_pose(fit.transform), fit.fitness
+        obj = self.scene.object(name)
+        fit = self._register(obj.visual, points, prior)
+        return above_table(matrix_to_pose(fit.transform), obj, self.scene.table.top_z), fit.fitness
 
     def _register(self, mesh: trimesh.Trimesh, points: np.ndarray, prior: np.ndarray):
         """ICP from the last estimate; if it fits badly, from every side down (a fallen object)."""
@@ -260,6 +261,21 @@ class RegisteredPoses:
             if _fit_key(fit) > _fit_key(best):
                 best = fit
         return best
+
+
+def above_table(pose: np.ndarray, obj, table_z: float) -> np.ndarray:
+    """``pose`` raised until ``obj`` is not inside the table, if it was.
+
+    ICP slides a mesh along what its points do not pin down; a can seen mostly from the side
+    came out 5 mm low, its top 5 mm under the real one, and the hand that descended to the
+    grasp met the rim. No object rests inside the table.
+    """
+    lowest = float(transform_points(pose, obj.hull_vertices)[:, 2].min())
+    if lowest >= table_z:
+        return pose
+    out = np.asarray(pose, dtype=np.float64).copy()
+    out[2] += table_z - lowest
+    return out
 
 
 def same_scene(a: SceneSpec, b: SceneSpec) -> bool:

@@ -447,9 +447,11 @@ class SimDriver(Driver):
             error = np.abs(self.qpos() - target)
             if error.max() > self.reach_tolerance:
                 self.hold()
-                if segment.guarded and max_force > 0.2 * segment.force_threshold:
+                if segment.guarded:
                     # The position controller's stiffness capped the force below the
-                    # threshold, but a guarded move held back by a contact has found it.
+                    # threshold, but a guarded move held back has found its contact. The
+                    # force on the hand may be small: a held box that slid a few millimetres
+                    # in the fingers meets the table early and slides on (0.8 N).
                     reason = (
                         f"contact: blocked at {max_force:.1f} N"
                         f" (below the {segment.force_threshold:.1f} N threshold)"

@@ -139,3 +139,16 @@ def test_the_executor_puts_the_roll_down_upright_and_says_so(stacking):
     assert np.linalg.norm(final[:2] - goal[:2]) < 0.02, final
     up = Rotation.from_quat(np.roll(final[3:], -1)).apply([0.0, 0.0, 1.0])
     assert up[2] > 0.99, final  # it stands as it stood: upright
+
+
+def test_a_pose_registered_inside_the_table_is_raised_onto_it(stacking):
+    from robot.perception import above_table
+
+    roll = stacking.object("tape_roll")
+    resting = roll.initial_pose.as_array()  # its lowest point on the table top
+    sunk = resting.copy()
+    sunk[2] -= 0.005  # where ICP slid it: 5 mm into the table
+    assert np.allclose(above_table(sunk, roll, stacking.table.top_z), resting, atol=1e-6)
+    floating = resting.copy()
+    floating[2] += 0.004  # above the table: perhaps on something; left alone
+    assert np.array_equal(above_table(floating, roll, stacking.table.top_z), floating)
