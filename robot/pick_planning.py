@@ -36,6 +36,14 @@ from simify_scene.scene_format import SceneSpec
 READY = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
 APPROACH = 0.08  # m: the pre-grasp and retreat distance along the approach axis
 LIFT = np.array([0.0, 0.0, 0.10, 0.0, 0.0, 0.0, 0.0])  # the planner's lift and hover height
+#: Fewer collision-free grasps than this at a goal, and none planned: sample DENSER times as
+#: many contacts and try again.
+FEW_FREE = 8
+DENSER = 4
+#: The narrowest grasp tried (m). A scanned can's rim and seams are flanges 2-9 mm across that
+#: the sampler finds antipodal; pinched there, the can stayed on the table (3 of 5
+#: executions). A tape roll's wall, 1-1.5 cm, is still grasped.
+MIN_GRASP_WIDTH = 0.01
 #: What :attr:`PickPlan.failure` says when no grasp is free and reachable.
 NO_GRASP = "no collision-free, reachable grasp"
 
@@ -114,7 +122,9 @@ def plan_pick(
 ) -> PickPlan:
     """Plan the pick-and-place of object ``name`` from ``poses[name]`` to ``goal``.
 
-    Grasps are sampled on the object's grasp surface (:func:`robot.object_shape.grasp_surface`).
+    Grasps are sampled on the object's grasp surface (:func:`robot.object_shape.grasp_surface`),
+    none narrower than :data:`MIN_GRASP_WIDTH`; where a goal leaves fewer than
+    :data:`FEW_FREE` of them free and none plans, on :data:`DENSER` times as many contacts.
     The goal may be replaced by a half-turned twin that fills the same space
     (:func:`robot.object_shape.equivalent_goals`, nearest the object's orientation first,
     at most ``config.symmetric_goals`` of them); :attr:`PickPlan.goal` is the one planned.
@@ -131,20 +141,18 @@ def plan_pick(
     """
     t0 = time.perf_counter()
     obj = scene.object(name)
-    grasps = sample_grasps(
-        grasp_surface(obj),
-        num_samples=config.grasp_samples,
-        seed=config.seed,
-        center_of_mass=obj.center_of_mass,
-    )
-    grasps = [g for g in grasps if not _among(g, failed)]
+    sampled = _GraspPool(obj, config, failed)
     goals = [(np.asarray(goal, dtype=float), "")]
     if config.symmetric_goals > 0:
         twins = equivalent_goals(goal, poses[name], half_turn_symmetries(obj))
         goals = twins[: config.symmetric_goals]
     first = None
     for option, axis in goals:
-        out = _plan_to(planner, scene, obj, poses, option, q, config, grasps)
+        out = _plan_to(planner, scene, obj, poses, option, q, config, sampled.grasps)
+        if out.motion is None and out.counts[1] < FEW_FREE:
+            # a pose that leaves few grasps free (a box laid on its side on a tower) is
+            # searched again with DENSER times the samples before it is given up
+            out = _plan_to(planner, scene, obj, poses, option, q, config, sampled.denser())
         out.goal, out.symmetry = option, axis
         if out.motion is not None:
             break
@@ -153,6 +161,32 @@ def plan_pick(
         out = first  # the failure at the preferred goal
     out.seconds = time.perf_counter() - t0
     return out
+
+
+class _GraspPool:
+    """An object's grasps (those that failed before left out), and a denser set on demand."""
+
+    def __init__(self, obj, config: ExecuteConfig, failed: Sequence[np.ndarray]):
+        self._obj, self._config, self._failed = obj, config, failed
+        self.grasps = self._sample(config.grasp_samples, config.seed)
+        self._denser: list[Grasp] | None = None
+
+    def denser(self) -> list[Grasp]:
+        if self._denser is None:
+            seed = self._config.seed + 1  # other contacts than the first set's
+            self._denser = self._sample(DENSER * self._config.grasp_samples, seed)
+        return self._denser
+
+    def _sample(self, count: int, seed: int) -> list[Grasp]:
+        obj = self._obj
+        grasps = sample_grasps(
+            grasp_surface(obj),
+            num_samples=count,
+            seed=seed,
+            center_of_mass=obj.center_of_mass,
+            min_width=MIN_GRASP_WIDTH,
+        )
+        return [g for g in grasps if not _among(g, self._failed)]
 
 
 def _plan_to(planner, scene, obj, poses, goal, q, config: ExecuteConfig, grasps) -> PickPlan:

@@ -124,6 +124,9 @@ def test_a_roll_put_upside_down_plans_only_through_its_twin(stacking):
     twin = check_plan(stacking, plan, config=ExecuteConfig(symmetric_goals=2))
     assert twin.ok, twin.failure
     assert twin.objects[0]["symmetry"] in ("x", "y")
+    # with no free grasp the planner sampled DENSER times the contacts before it gave up
+    sampled_plain, sampled_twin = plain.objects[0]["grasps"][0], twin.objects[0]["grasps"][0]
+    assert sampled_plain > 2 * sampled_twin, (sampled_plain, sampled_twin)
 
 
 def test_the_executor_puts_the_roll_down_upright_and_says_so(stacking):
@@ -139,6 +142,17 @@ def test_the_executor_puts_the_roll_down_upright_and_says_so(stacking):
     assert np.linalg.norm(final[:2] - goal[:2]) < 0.02, final
     up = Rotation.from_quat(np.roll(final[3:], -1)).apply([0.0, 0.0, 1.0])
     assert up[2] > 0.99, final  # it stands as it stood: upright
+
+
+def test_no_grasp_narrower_than_the_minimum_is_planned(stacking):
+    """A tape roll's 1-1.5 cm wall is still grasped; nothing under MIN_GRASP_WIDTH is."""
+    from robot.pick_planning import MIN_GRASP_WIDTH, _GraspPool
+
+    roll = stacking.object("tape_roll")
+    pool = _GraspPool(roll, ExecuteConfig(), failed=())
+    widths = np.array([g.width for g in pool.grasps + pool.denser()])
+    assert widths.min() >= MIN_GRASP_WIDTH
+    assert np.mean(widths < 0.016) > 0.5  # the wall grasps
 
 
 def test_a_pose_registered_inside_the_table_is_raised_onto_it(stacking):
