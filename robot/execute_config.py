@@ -48,9 +48,10 @@ class ExecuteConfig:
             and plans again without the grasps that failed.
         approach_force: Contact force (N) on the hand that stops an approach; None: approaches
             are not guarded.
-        symmetric_goals: Goals tried per object, nearest the object's orientation first: the
-            plan's and its half-turned twins, which fill the same space (a can upright
-            instead of upside down; :mod:`robot.object_shape`). 0: the plan's goal only.
+        symmetric_goals: Goals tried per object, the least tilt from the object's present
+            orientation first: the plan's and its half-turned twins, which fill the same
+            space (a can upright instead of upside down; :mod:`robot.object_shape`). 0: the
+            plan's goal only.
     """
 
     speed: float = 0.5

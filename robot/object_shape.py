@@ -12,8 +12,8 @@ Two facts about an object's shape that pick planning needs beyond its meshes:
   itself (a can, a box). A plan may ask for a can upside down: the search scores shapes, and
   the flipped can stands exactly as the upright one. Turning it over on the way takes a side
   grasp low over the table at both ends, which the Panda seldom reaches; putting it down the
-  same way up fills the same space. :func:`equivalent_goals` lists the goals that do, nearest
-  to the object's current orientation first.
+  same way up fills the same space. :func:`equivalent_goals` lists the goals that do, the
+  least tilt from the object's present orientation first.
 """
 
 from __future__ import annotations
@@ -21,10 +21,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import open3d as o3d
 import trimesh
 from scipy.spatial.transform import Rotation
 
+from robot.segment_assignment import distance_to
 from simify_scene.geometry import matrix_to_pose, pose_to_matrix
 from simify_scene.scene_format import ObjectSpec
 
@@ -63,8 +63,9 @@ class Symmetry:
 def grasp_surface(obj: ObjectSpec) -> trimesh.Trimesh:
     """The closed surface to sample ``obj``'s grasps on.
 
-    The visual mesh when it is watertight; else the union of the convex parts (the shape the
-    simulator holds) when that union is; else the visual mesh as it is.
+    The visual mesh when it is closed (no edge bounds a single face); else the union of the
+    convex parts (the shape the simulator holds) when that union is watertight; else the
+    visual mesh as it is.
     """
     return _shape(obj)[0]
 
@@ -102,7 +103,8 @@ def _is_closed(mesh: trimesh.Trimesh) -> bool:
 
 
 def half_turn_symmetries(obj: ObjectSpec) -> list[Symmetry]:
-    """The half turns about ``obj``'s frame axes that map its grasp surface onto itself.
+    """The half turns about ``obj``'s frame axes or its hull's principal axes (through the
+    hull's centre of mass) that map its grasp surface onto itself.
 
     A turn counts when the turned surface lies within :data:`SYMMETRY_MEAN_M` of the surface on
     average and :data:`SYMMETRY_P95_M` at the 95th percentile, and it moves the centre of mass
@@ -116,7 +118,7 @@ def _find_symmetries(surface: trimesh.Trimesh, center_of_mass) -> list[Symmetry]
     center = np.asarray(hull.center_mass, dtype=float)
     com = np.asarray(center if center_of_mass is None else center_of_mass, dtype=float)
     points, _ = trimesh.sample.sample_surface(surface, _SAMPLES, seed=0)
-    distance = _distance_to(surface)
+    distance = distance_to(surface)
     found = []
     for name, axis in _candidate_axes(hull):
         turn = np.eye(4)
@@ -145,20 +147,6 @@ def _candidate_axes(hull: trimesh.Trimesh) -> list[tuple[str, np.ndarray]]:
         if all(abs(vector @ a) < 0.999 for _, a in axes):
             axes.append((f"principal {i}", vector))
     return axes
-
-
-def _distance_to(surface: trimesh.Trimesh):
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(
-        o3d.core.Tensor(np.asarray(surface.vertices, dtype=np.float32)),
-        o3d.core.Tensor(np.asarray(surface.faces, dtype=np.uint32)),
-    )
-
-    def distance(points: np.ndarray) -> np.ndarray:
-        query = o3d.core.Tensor(points.astype(np.float32))
-        return scene.compute_distance(query).numpy().astype(np.float64)
-
-    return distance
 
 
 def equivalent_goals(

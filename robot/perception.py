@@ -36,7 +36,7 @@ from simify_scene.geometry import (
     pose_to_matrix,
     transform_points,
 )
-from simify_scene.scene_format import SceneSpec
+from simify_scene.scene_format import ObjectSpec, SceneSpec
 
 # A fit from the last estimate is searched for again from every side down when it leaves more
 # than 2 % of the points out (1 cm away), or when its inliers lie farther from the mesh on
@@ -263,7 +263,7 @@ class RegisteredPoses:
         return best
 
 
-def above_table(pose: np.ndarray, obj, table_z: float) -> np.ndarray:
+def above_table(pose: np.ndarray, obj: ObjectSpec, table_z: float) -> np.ndarray:
     """``pose`` raised until ``obj`` is not inside the table, if it was.
 
     ICP slides a mesh along what its points do not pin down; a can seen mostly from the side

@@ -126,8 +126,9 @@ def plan_pick(
     none narrower than :data:`MIN_GRASP_WIDTH`; where a goal leaves fewer than
     :data:`FEW_FREE` of them free and none plans, on :data:`DENSER` times as many contacts.
     The goal may be replaced by a half-turned twin that fills the same space
-    (:func:`robot.object_shape.equivalent_goals`, nearest the object's orientation first,
-    at most ``config.symmetric_goals`` of them); :attr:`PickPlan.goal` is the one planned.
+    (:func:`robot.object_shape.equivalent_goals`, the least tilt from the object's present
+    orientation first, at most ``config.symmetric_goals`` of them); :attr:`PickPlan.goal` is
+    the one planned.
 
     Args:
         planner: The robot (its world is replaced).
@@ -142,17 +143,20 @@ def plan_pick(
     t0 = time.perf_counter()
     obj = scene.object(name)
     sampled = _GraspPool(obj, config, failed)
+    world = _PickWorld.of(scene, obj, poses)
     goals = [(np.asarray(goal, dtype=float), "")]
     if config.symmetric_goals > 0:
         twins = equivalent_goals(goal, poses[name], half_turn_symmetries(obj))
         goals = twins[: config.symmetric_goals]
     first = None
     for option, axis in goals:
-        out = _plan_to(planner, scene, obj, poses, option, q, config, sampled.grasps)
+        out = _plan_to(planner, scene, obj, poses[name], world, option, q, config, sampled.grasps)
         if out.motion is None and out.counts[1] < FEW_FREE:
             # a pose that leaves few grasps free (a box laid on its side on a tower) is
             # searched again with DENSER times the samples before it is given up
-            out = _plan_to(planner, scene, obj, poses, option, q, config, sampled.denser())
+            out = _plan_to(
+                planner, scene, obj, poses[name], world, option, q, config, sampled.denser()
+            )
         out.goal, out.symmetry = option, axis
         if out.motion is not None:
             break
@@ -189,18 +193,39 @@ class _GraspPool:
         return [g for g in grasps if not _among(g, self._failed)]
 
 
-def _plan_to(planner, scene, obj, poses, goal, q, config: ExecuteConfig, grasps) -> PickPlan:
+@dataclass(frozen=True)
+class _PickWorld:
+    """What planning one object sees whatever its goal: the other objects (as the planner's
+    obstacles and as the grasp filter's convex parts, the same at the pick and at the place,
+    since only this object moves) and the object itself, held and as the approach sees it.
+    """
+
+    obstacles: Obstacles
+    parts: list
+    held: HeldObject
+    held_points: np.ndarray
+
+    @classmethod
+    def of(cls, scene: SceneSpec, obj, poses: dict[str, np.ndarray]) -> _PickWorld:
+        obstacles, parts = object_obstacles(scene, poses, skip=obj.name)
+        pick = poses[obj.name]
+        held = HeldObject(obj.name, tuple(obj.convex_parts), tuple(float(v) for v in pick))
+        held_points = mesh_points(obj.visual, pick, spacing=0.01)  # the approach avoids it
+        return cls(obstacles, parts, held, held_points)
+
+
+def _plan_to(
+    planner, scene, obj, pick, world: _PickWorld, goal, q, config: ExecuteConfig, grasps
+) -> PickPlan:
     """:func:`plan_pick` to one goal with the grasps sampled."""
-    name, pick = obj.name, poses[obj.name]
-    obstacles, pick_parts = object_obstacles(scene, poses, skip=name)
-    _, place_parts = object_obstacles(scene, {**poses, name: goal}, skip=name)
-    free = filter_pick_place(grasps, pick, pick_parts, goal, place_parts, table_z=scene.table.top_z)
+    name, obstacles = obj.name, world.obstacles
+    parts, top_z = world.parts, scene.table.top_z
+    free = filter_pick_place(grasps, pick, parts, goal, parts, table_z=top_z)
     planner.set_obstacles(obstacles)  # the reachability checks see this object's world
     reach = SeededReach(planner.ik, READY)
     ranked = _ranked(free, reach, pick, goal, config.rank_pool)
     out = PickPlan(None, NO_GRASP, None, (len(grasps), len(free), 0))
-    held = HeldObject(obj.name, tuple(obj.convex_parts), tuple(float(v) for v in pick))
-    held_points = mesh_points(obj.visual, pick, spacing=0.01)  # the approach avoids it
+    held, held_points = world.held, world.held_points
     t_plan = time.perf_counter()
     for tried, grasp in enumerate(itertools.islice(ranked, config.grasps_to_try), 1):
         if tried > 1 and time.perf_counter() - t_plan > config.planning_budget:
