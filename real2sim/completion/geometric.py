@@ -7,6 +7,9 @@ Candidates (each closed down to the table, z = 0):
 * ``revolution`` - a surface of revolution about a fitted vertical axis, carved by the
   seen-through space, so concave shapes (a bowl's cavity) stay concave
   (:mod:`real2sim.completion.revolution`);
+* ``sections`` - the seen front mirrored about the vertical plane through the middle of the
+  top, across the line of sight, closed as lofted convex cross-sections: the back of a tall
+  bottle, which its front hides (:mod:`real2sim.completion.sections`);
 * ``extrusion`` - the concave footprint outline, extruded to the top;
 * ``mirror`` - the hull of the points and their mirror image about the best vertical plane;
 * ``hull`` - the convex hull of the points and their projection onto the table (the fallback).
@@ -37,15 +40,23 @@ from real2sim.completion.evidence import (
 )
 from real2sim.completion.primitives import fit_box, fit_extrusion, fit_mirror
 from real2sim.completion.revolution import fit_revolution
+from real2sim.completion.sections import fit_top_mirror
 from real2sim.frames import RGBDFrame
 from real2sim.observations import ObjectObservation
 
 #: Candidate shapes, in the order they are tried.
-CANDIDATES = ("box", "revolution", "extrusion", "mirror", "hull")
+CANDIDATES = ("box", "revolution", "sections", "extrusion", "mirror", "hull")
 
 _CLIP = 0.02
 #: Score added per candidate (m): on a near tie the simpler, more specific shape wins.
-_PRIOR = {"box": 0.0, "revolution": 0.0, "extrusion": 0.0005, "mirror": 0.0005, "hull": 0.001}
+_PRIOR = {
+    "box": 0.0,
+    "revolution": 0.0,
+    "sections": 0.0,
+    "extrusion": 0.0005,
+    "mirror": 0.0005,
+    "hull": 0.001,
+}
 
 
 def score_mesh(
@@ -134,6 +145,7 @@ class GeometricCompleter(Completer):
         fitters: dict[str, Callable[[], trimesh.Trimesh | None]] = {
             "box": lambda: fit_box(points),
             "revolution": lambda: self._revolution(points, normals, free_space, notes),
+            "sections": lambda: self._sections(points, frames),
             "extrusion": lambda: fit_extrusion(points),
             "mirror": lambda: self._mirror(points, free_space),
             "hull": lambda: hull_with_table(points),
@@ -180,6 +192,11 @@ class GeometricCompleter(Completer):
             return None
         notes.extend(fit.notes)
         return fit.mesh
+
+    @staticmethod
+    def _sections(points: np.ndarray, frames: list[RGBDFrame]) -> trimesh.Trimesh | None:
+        cameras = camera_centres(frames)
+        return fit_top_mirror(points, cameras[0]) if len(cameras) else None
 
     def _mirror(self, points: np.ndarray, free_space: FreeSpace) -> trimesh.Trimesh | None:
         if free_space.empty:

@@ -104,6 +104,51 @@ def test_can_closed_at_the_bottom_tsdf_open(can_view):
     assert tsdf.residual < 0.003  # but the visible surface is right
 
 
+def _oval_bottle() -> trimesh.Trimesh:
+    """A bottle 9 x 5.6 cm across (its wide face to the camera), steep shoulders and a neck."""
+    t = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    ring = np.column_stack([0.045 * np.cos(t), 0.028 * np.sin(t)])
+    collar = np.column_stack([0.012 * np.cos(t), 0.012 * np.sin(t)])
+    body = trimesh.convex.convex_hull(
+        np.vstack([np.column_stack([ring, np.full(64, z)]) for z in (0.0, 0.12)])
+    )
+    shoulder = trimesh.convex.convex_hull(
+        np.vstack(
+            [
+                np.column_stack([ring, np.full(64, 0.12)]),
+                np.column_stack([collar, np.full(64, 0.15)]),
+            ]
+        )
+    )
+    neck = trimesh.creation.cylinder(radius=0.012, height=0.05, sections=32)
+    neck.apply_translation([0, 0, 0.17])
+    return trimesh.boolean.union([body, shoulder, neck], engine="manifold")
+
+
+def test_tall_bottle_gets_its_hidden_back_from_its_top():
+    bottle = _oval_bottle()
+    obs, frames = _view(bottle, elevation=45.0)
+    depth_axis = np.array([np.cos(np.radians(-100.0)), np.sin(np.radians(-100.0))])
+
+    def depth(mesh):  # extent along the line of sight
+        d = mesh.vertices[:, :2] @ depth_axis
+        return float(d.max() - d.min())
+
+    seen = np.percentile(obs.points[:, :2] @ depth_axis, [1, 99])
+    assert seen[1] - seen[0] < 0.8 * depth(bottle)  # the front hides the back
+    result = make_completer("geometric").complete(obs, frames)
+    assert result.fit == "sections"
+    assert result.watertight
+    assert abs(depth(result.mesh) - depth(bottle)) < 0.006
+    hull = make_completer("geometric", candidates=["hull"]).complete(obs, frames)
+    assert depth(hull.mesh) < depth(bottle) - 0.01
+    assert abs(result.mesh.volume - bottle.volume) < 0.1 * bottle.volume
+    neck = result.mesh.section(plane_origin=[0, 0, 0.17], plane_normal=[0, 0, 1])
+    assert neck is not None
+    reach = np.linalg.norm(neck.vertices[:, :2] - neck.vertices[:, :2].mean(0), axis=1)
+    assert reach.max() < 0.02  # a 1.2 cm neck, not a hull bridged to the shoulders
+
+
 def test_bowl_completion_is_concave():
     profile = np.array(
         [[0.0, 0.0], [0.04, 0.0], [0.07, 0.045], [0.066, 0.045], [0.037, 0.006], [0.0, 0.006]]
