@@ -11,6 +11,7 @@ and the plan says so.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -22,6 +23,9 @@ MAX_CHECKS = 8
 #: Base poses a check tries where the arm may stand anywhere (no ``base_pose`` given): the
 #: executor's best few, 25 cm apart (a tower placed close to the base folds the arm onto it).
 BASE_TRIES = 3
+#: Seconds of checks at most: where nothing is reachable every check tries every grasp, base
+#: pose and goal (a TSDF scene's 8 checks took 312 s), and the validation's choice stays anyway.
+MAX_SECONDS = 120.0
 
 
 def choose_executable(
@@ -32,6 +36,7 @@ def choose_executable(
     *,
     max_checks: int = MAX_CHECKS,
     check_all: bool = False,
+    max_seconds: float | None = MAX_SECONDS,
     base_pose=None,
     log: Callable[[str], None] | None = print,
 ) -> tuple[ValidationResult, dict[str, Any], dict[str, Any]]:
@@ -45,6 +50,8 @@ def choose_executable(
         max_checks: Candidates checked at most.
         check_all: Check all ``max_checks`` candidates, not only up to the first that plans
             (to measure what share plans); the first that plans is still chosen.
+        max_seconds: No further candidate is checked once the checks have taken this long
+            (None: no limit); the record's ``stopped`` says so.
         base_pose: The robot base pose (a fixed arm); default: the executor's best
             :data:`BASE_TRIES` base poses are tried, and the one that plans is recorded
             (``base_pose``: x, y, yaw) for the execution.
@@ -60,7 +67,13 @@ def choose_executable(
     rows = validation.preference()[: max(1, int(max_checks))]
     candidates = [validation.chosen(int(row)) for row in rows]
     checked, made, first = [], plans(candidates), None
+    start, stopped = time.perf_counter(), None
     for rank, (candidate, plan) in enumerate(zip(candidates, made)):
+        spent = time.perf_counter() - start
+        if max_seconds is not None and rank > 0 and spent >= max_seconds:
+            stopped = f"{spent:.0f} s of checks (limit {max_seconds:.0f} s) after {rank}"
+            say(f"stopped checking: {stopped} of {len(candidates)} candidates")
+            break
         found = check_plan(scene, plan, base_pose=base_pose, base_tries=BASE_TRIES)
         score, rollouts = scores(candidate)
         checked.append(
@@ -75,7 +88,8 @@ def choose_executable(
                 break
     if first is None:
         say(f"none of the {len(checked)} best candidates is executable: keeping the best")
-        return candidates[0], made[0], {"ok": False, "chosen": 0, "checked": checked}
+        record = {"ok": False, "chosen": 0, "checked": checked}
+        return candidates[0], made[0], record | ({"stopped": stopped} if stopped else {})
     record = {"ok": True, "chosen": first, "checked": checked}
     if base_pose is None:  # where the check stood the arm: the execution stands it there too
         yaw = 2.0 * math.atan2(float(base[6]), float(base[3]))

@@ -71,3 +71,14 @@ def test_check_all_measures_every_candidate_and_still_takes_the_first(tmp_path):
     chosen, _, record = chooser(scene, result, check_all=True)
     assert chosen.index == 0 and record["chosen"] == 0
     assert [c["ok"] for c in record["checked"]] == [True, False, True]
+
+
+def test_checks_stop_once_their_time_is_spent(tmp_path):
+    scene = box_scene(tmp_path)
+    result = validation([-1.0, -2.0, 1.0], [0.9, 0.8, 0.7])  # only the third plans
+    chosen, _, record = chooser(scene, result, max_seconds=0.0)
+    assert len(record["checked"]) == 1  # the first is always checked
+    assert not record["ok"] and chosen.index == 0
+    assert record["stopped"].endswith("after 1")
+    _, _, unlimited = chooser(scene, result, max_seconds=None)
+    assert unlimited["ok"] and unlimited["chosen"] == 2 and "stopped" not in unlimited
