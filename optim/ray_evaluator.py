@@ -52,6 +52,11 @@ log = logging.getLogger(__name__)
 class GymMake:
     """A picklable env factory: ``gym.make(env_id, **kwargs)`` after importing ``modules``.
 
+    The env is built in the worker's process, so what the kwargs leave to the env is decided
+    on the worker's node: an arrangement env's ``sim_backend="auto"`` takes the GPU where the
+    worker was given one, and ``num_workers=None`` means one process on a GPU worker but every
+    core of the node on a CPU one (so pass 1 where workers share a node, as ``simify`` does).
+
     Attributes:
         env_id: A registered Gymnasium id.
         kwargs: Keyword arguments of ``gym.make`` (e.g. ``num_envs``).

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-
 
 def make_env(env_id: str, scene: str | None, **kwargs):
     """An unwrapped env for a CLI command, with clear errors for a bad id or scene argument."""
@@ -26,10 +24,42 @@ def make_env(env_id: str, scene: str | None, **kwargs):
     return gym.make(env_id, **kwargs).unwrapped
 
 
-def processes(requested: int | None, backend: str, default: int | None = None) -> int:
-    """The CPU processes of an env: the request, else ``default``, else every core (1 on a GPU)."""
-    if backend == "gpu":
-        return 1
-    if requested is None:
-        requested = default if default is not None else (os.cpu_count() or 1)
-    return max(1, requested)
+def processes(requested: int | None, backend: str, default: int | None = None) -> int | None:
+    """The ``num_workers`` of an env for ``--processes``: the request, else ``default``.
+
+    None (neither given) leaves the choice to the env, where it is built: every core on the
+    CPU, one process on the GPU (:func:`simify_gym.env.resolve_workers`). So with
+    ``--processes`` left out on a CUDA machine, where ``--sim-backend auto`` picks the GPU, the
+    job runs in one process, and a Ray worker decides on its own node.
+
+    Args:
+        requested: ``--processes`` (None where left out).
+        backend: ``--sim-backend``: ``"auto"``, ``"cpu"`` or ``"gpu"``.
+        default: The number where ``requested`` is None (1 for each Ray worker's env).
+
+    Returns:
+        The processes, or None for the env's default.
+
+    Raises:
+        SystemExit: More than one process on the GPU (asked for, or what ``auto`` picks here).
+    """
+    count = requested if requested is not None else default
+    if count is None:
+        return None
+    count = max(1, int(count))
+    if count > 1 and _runs_on_gpu(backend):
+        picked = " (auto picks it: CUDA is visible)" if backend == "auto" else ""
+        raise SystemExit(
+            f"simify: --processes {count} is for the CPU backend; the GPU backend{picked} runs"
+            " every copy in one process: drop --processes or pass --sim-backend cpu"
+        )
+    return count
+
+
+def _runs_on_gpu(backend: str) -> bool:
+    """Whether ``backend`` is, or resolves in this process to, the GPU."""
+    if backend != "auto":
+        return backend == "gpu"
+    from simify_gym.env import resolve_backend
+
+    return resolve_backend(backend) == "gpu"

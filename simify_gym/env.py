@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import os
 from pathlib import Path
 from typing import Any
 
@@ -34,7 +35,7 @@ from simify_gym.env_config import EnvConfig
 from simify_gym.heights import DropHeights
 from simify_gym.penetration import PenetrationCheck
 from simify_gym.rollout import EpisodeResult, EpisodeSetup, run_episodes
-from simify_gym.sim.bodies import CpuBodies, GpuBodies
+from simify_gym.sim.bodies import CopiesFactory, CpuBodies, GpuBodies
 from simify_gym.sim.build import CopyLayout, SceneBuilder
 from simify_gym.tasks import make_task
 from simify_gym.worker_pool import WorkerPool, split_sizes
@@ -43,6 +44,7 @@ from simify_scene.scene_format import SceneSpec, load_scene
 
 BACKENDS = ("auto", "cpu", "gpu")
 DEFAULT_SEED = 2022  # ManiSkill seeds a new env with 2022 too
+CPU_MAX_COPIES = 128  # copies per CPU process where max_copies is left out (see EnvConfig)
 _NOISE_TAG = 0x4E4F4953  # "NOIS": mixed into the key of the noise stream
 
 
@@ -84,6 +86,63 @@ def resolve_backend(sim_backend: str) -> str:
     return backend
 
 
+def resolve_workers(backend: str, num_workers: int | None) -> int:
+    """Processes of an env on a resolved backend (``"cpu"`` or ``"gpu"``).
+
+    Args:
+        backend: What :func:`resolve_backend` gave, in the process that builds the env (a Ray
+            worker resolves ``"auto"`` on its own node, not the driver's).
+        num_workers: The request; None: every core on the CPU, one process on the GPU.
+
+    Returns:
+        The number of processes.
+
+    Raises:
+        ValueError: More than one process asked for on the GPU, which runs every copy in one.
+    """
+    if num_workers is None:
+        return 1 if backend == "gpu" else max(1, os.cpu_count() or 1)
+    if backend == "gpu" and num_workers > 1:
+        raise ValueError(
+            f"num_workers > 1 is for the CPU backend only (got {num_workers} with the GPU"
+            " backend, which runs every copy in one process); use sim_backend='cpu' for more"
+            " processes"
+        )
+    return int(num_workers)
+
+
+def resolve_max_copies(backend: str, num_envs: int, max_copies: int | None) -> int:
+    """Most copies simulated at once per process (more rollouts refill finished copies).
+
+    Args:
+        backend: ``"cpu"`` or ``"gpu"``.
+        num_envs: Rollouts per step.
+        max_copies: The request, kept where given; None: :data:`CPU_MAX_COPIES` on the CPU
+            (where a scene is fastest per rollout with 64-256 copies), and on the GPU one
+            sub-scene per rollout, so that a population runs in one pass, not in refills.
+
+    Returns:
+        The cap.
+    """
+    if max_copies is not None:
+        return int(max_copies)
+    return int(num_envs) if backend == "gpu" else CPU_MAX_COPIES
+
+
+def gpu_memory_config(num_copies: int) -> dict[str, int]:
+    """PhysX GPU contact buffers for ``num_copies`` sub-scenes, never below ManiSkill's.
+
+    ManiSkill's defaults (2**19 contacts, 2**18 patches) hold 128 contacts and 64 patches per
+    sub-scene at 4096 sub-scenes; a population of one sub-scene per rollout can have more, and
+    an overflowing buffer makes PhysX drop contacts ("Contact buffer overflow detected"), so
+    bodies sink through what holds them. The same budget per sub-scene is kept for any N
+    (sized from ManiSkill's defaults, not measured on these scenes).
+    """
+    contacts = 1 << max(19, (int(num_copies) * 128 - 1).bit_length())
+    patches = 1 << max(18, (int(num_copies) * 64 - 1).bit_length())
+    return {"max_rigid_contact_count": contacts, "max_rigid_patch_count": patches}
+
+
 class ArrangementEnv(BaseEnv):
     """Arrangement search over one scene, batched over ``num_envs`` copies.
 
@@ -92,6 +151,12 @@ class ArrangementEnv(BaseEnv):
         num_envs: Number of arrangements evaluated per ``step``; rewards have shape ``(num_envs,)``.
         config: The env's settings (:class:`~simify_gym.env_config.EnvConfig`); default: its
             defaults.
+        bodies_factory: CPU backend, one process: builds the body-state backend over the copies
+            built side by side in this process's CPU scene (a
+            :data:`~simify_gym.sim.bodies.CopiesFactory`); default
+            :meth:`~simify_gym.sim.bodies.CpuBodies.from_actors`. Another
+            :class:`~simify_gym.sim.bodies.BodyStates` runs the same rollout over the same
+            copies: the test suite passes ``GpuBodies`` over a fake GPU scene this way.
         **kwargs: Fields of :class:`~simify_gym.env_config.EnvConfig` (``sim_backend``,
             ``placement_noise``, ``settle``, ``height_mode``, ...), overriding ``config``'s;
             the rest goes to ManiSkill's ``BaseEnv``.
@@ -108,6 +173,7 @@ class ArrangementEnv(BaseEnv):
         scene: str | Path | SceneSpec,
         num_envs: int = 1,
         config: EnvConfig | None = None,
+        bodies_factory: CopiesFactory | None = None,
         **kwargs: Any,
     ):
         if int(num_envs) != num_envs or num_envs < 1:
@@ -127,14 +193,7 @@ class ArrangementEnv(BaseEnv):
         self.placement_noise = float(noise.position_std if pos is None else pos)
         self.rotation_noise = float(noise.rotation_std if rot is None else rot)
         self.settle = config.settle
-        self.backend_name = resolve_backend(config.sim_backend)
-        if self.backend_name == "gpu" and config.num_workers > 1:
-            raise ValueError("num_workers > 1 is for the CPU backend only")
-        self.batch_size = int(num_envs)
-        self.num_workers = config.num_workers
-        self.max_copies = config.max_copies
-        # Simulated copies: more rollouts than copies are run by refilling finished copies.
-        self.num_copies = min(self.batch_size, self.max_copies)
+        self._resolve_compute(config, int(num_envs), bodies_factory)
         self._num_dynamic = len(self.scene_spec.dynamic)
         self._num_movable = len(self.scene_spec.movable)
         self._noise_seed = DEFAULT_SEED
@@ -165,6 +224,20 @@ class ArrangementEnv(BaseEnv):
             )
             self._pool = WorkerPool(factory, split_sizes(self.batch_size, self.num_workers))
         self._ready = True
+
+    def _resolve_compute(
+        self, config: EnvConfig, num_envs: int, bodies_factory: CopiesFactory | None
+    ) -> None:
+        """Where the rollouts run: the backend, processes, copies and body-state backend."""
+        self.backend_name = resolve_backend(config.sim_backend)
+        self.batch_size = num_envs
+        self.num_workers = resolve_workers(self.backend_name, config.num_workers)
+        # Simulated copies: more rollouts than copies are run by refilling finished copies.
+        self.max_copies = resolve_max_copies(self.backend_name, num_envs, config.max_copies)
+        self.num_copies = min(num_envs, self.max_copies)
+        if bodies_factory is not None and (self.backend_name != "cpu" or self.num_workers > 1):
+            raise ValueError("bodies_factory needs sim_backend='cpu' and one process")
+        self._bodies_factory = bodies_factory or CpuBodies.from_actors
 
     def _episode_setup(self) -> EpisodeSetup:
         """The start poses, reward and rules every episode of this env shares."""
@@ -197,6 +270,8 @@ class ArrangementEnv(BaseEnv):
             # and the wider margin made every step generate contacts far from any touch.
             "scene_config": {"gravity": list(self.scene_spec.gravity), "contact_offset": 0.005},
         }
+        if self.backend_name == "gpu":
+            sim_config["gpu_memory_config"] = gpu_memory_config(self.num_copies)
         for key, value in self.config.sim_config.items():
             if isinstance(value, dict) and isinstance(sim_config.get(key), dict):
                 sim_config[key] = {**sim_config[key], **value}
@@ -232,8 +307,7 @@ class ArrangementEnv(BaseEnv):
         if self.backend_name == "gpu":
             self._bodies = GpuBodies(self.scene, self._actors)
             return
-        components = [[a._bodies[0] for a in copy] for copy in self._actors]
-        self._bodies = CpuBodies(self.scene, components, self._offsets)
+        self._bodies = self._bodies_factory(self.scene, self._actors, self._offsets)
 
     # ManiSkill hooks that assume a robot or loop over every actor.
     def _get_obs_agent(self):

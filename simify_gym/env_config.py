@@ -29,9 +29,13 @@ class EnvConfig:
         settle: When a placement counts as settled (a :class:`SettleConfig`, or a dict of its
             fields).
         num_workers: CPU only: spread the copies over this many processes (one per core).
+            None: every core on the CPU, one process on the GPU, resolved where the env is
+            built (:func:`~simify_gym.env.resolve_workers`).
         max_copies: Simulate at most this many copies at once per process (per worker with
-            ``num_workers``); a larger batch refills copies as their episodes finish. Measured
-            here, a CPU scene is fastest per rollout with 64-256 copies.
+            ``num_workers``); a larger batch refills copies as their episodes finish. None:
+            128 on the CPU (measured here, a CPU scene is fastest per rollout with 64-256
+            copies) and on the GPU one sub-scene per rollout of the batch (see
+            :func:`~simify_gym.env.resolve_max_copies`).
         height_mode: ``"absolute"`` (the paper's encoding: z is the object's height) or
             ``"drop"`` (z is a gap above the surface under the object's footprint).
         drop_gap: ``(low, high)`` range of that gap in drop mode (m).
@@ -48,8 +52,8 @@ class EnvConfig:
     placement_noise: float | None = None
     rotation_noise: float | None = None
     settle: SettleConfig = field(default_factory=SettleConfig)
-    num_workers: int = 1
-    max_copies: int = 128
+    num_workers: int | None = 1
+    max_copies: int | None = None
     height_mode: str = "absolute"
     drop_gap: tuple[float, float] = DEFAULT_DROP_GAP
     sim_freq: int = 60
@@ -63,7 +67,7 @@ class EnvConfig:
             object.__setattr__(self, "settle", SettleConfig())
         for name in ("num_workers", "max_copies"):
             value = getattr(self, name)
-            if int(value) != value or value < 1:
+            if value is not None and (int(value) != value or value < 1):
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
         for name in ("placement_noise", "rotation_noise"):
             value = getattr(self, name)

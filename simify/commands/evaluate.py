@@ -20,7 +20,12 @@ def add_parser(sub) -> None:
     ev.add_argument("--repeats", type=int, default=2048)
     ev.add_argument("--scene", default=None, help="scene directory, if not the plan's own")
     ev.add_argument("--num-envs", type=int, default=512)
-    ev.add_argument("--processes", type=int, default=None, help="CPU processes (default: cores)")
+    ev.add_argument(
+        "--processes",
+        type=int,
+        default=None,
+        help="CPU processes (default: cores on the CPU, 1 on the GPU)",
+    )
     ev.add_argument("--seed", type=int, default=12345)
     ev.add_argument("--sim-backend", default="auto", choices=["auto", "cpu", "gpu"])
     ev.add_argument("--out", default=None, help="write the scores as JSON here")

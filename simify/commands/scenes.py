@@ -10,7 +10,7 @@ import sys
 import time
 from pathlib import Path
 
-from simify.envs import make_env
+from simify.envs import make_env, processes
 from simify_scene.files import atomic_write_text
 
 
@@ -73,7 +73,7 @@ def cmd_random(args) -> int:
         args.scene,
         num_envs=args.num_envs,
         sim_backend=args.sim_backend,
-        num_workers=args.processes,
+        num_workers=processes(args.processes, args.sim_backend),
     )
     env.reset(seed=args.seed)
     rng = np.random.default_rng(args.seed)

@@ -5,17 +5,22 @@ frame: poses ``(N, B, 7)`` as ``[x, y, z, qw, qx, qy, qz]``, velocities ``(N, B,
 
 * :class:`CpuBodies` — N copies built side by side in one PhysX CPU scene; every read or write
   is one ``pack()`` / ``unpack()`` call over all bodies (13 float32 per body: q wxyz, p, v, w).
-* :class:`GpuBodies` — N ManiSkill sub-scenes on ``physx_cuda``; the batched ``Actor`` views
-  over the ``cuda_rigid_body_data`` tensors, applied and fetched once per call.
+* :class:`GpuBodies` — N ManiSkill sub-scenes on ``physx_cuda``: one gather from and indexed
+  writes into ``px.cuda_rigid_body_data``, applied once before a step and fetched once after.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-_STRIDE = 13  # floats per dynamic body in PhysxCpuSystem.pack()
+if TYPE_CHECKING:
+    import torch
+
+_STRIDE = 13  # floats per dynamic body in PhysxCpuSystem.pack() and in cuda_rigid_body_data
 _ZERO3 = np.zeros(3, dtype=np.float32)
 
 
@@ -41,17 +46,18 @@ class BodyStates(ABC):
         """Forget everything the engine remembers from earlier episodes (a no-op by default)."""
 
     def sleep(self, env_idx: np.ndarray) -> None:
-        """Freeze every body of the given copies until something touches or moves them."""
+        """Stop every body of the given copies where it is (see :meth:`sleep_bodies`)."""
         env_idx = np.asarray(env_idx, dtype=np.int64)
         self.sleep_bodies(
             np.repeat(env_idx, self.num_bodies), np.tile(np.arange(self.num_bodies), env_idx.size)
         )
 
     def sleep_bodies(self, env_idx: np.ndarray, body_idx: np.ndarray) -> None:
-        """Put single bodies ``(env_idx[i], body_idx[i])`` to sleep where supported.
+        """Stop single bodies ``(env_idx[i], body_idx[i])`` where they are (a no-op by default).
 
-        A no-op by default: the GPU's batched API has no per-body sleep, so there finished
-        copies keep simulating (their final poses are taken when they finish all the same).
+        :class:`CpuBodies` puts them to PhysX sleep; :class:`GpuBodies` freezes them, as the
+        GPU's batched API has no per-body sleep. They stay put until teleported (or, on the
+        CPU, touched).
         """
 
 
@@ -71,6 +77,20 @@ class CpuBodies(BodyStates):
         self.offsets = np.asarray(offsets, dtype=np.float64)
         self.num_envs, self.num_bodies = len(components), len(components[0])
         self._index_rows()
+
+    @classmethod
+    def from_actors(cls, ms_scene, actors: list[list], offsets: np.ndarray) -> CpuBodies:
+        """The copies' bodies from their ManiSkill actors (a :data:`CopiesFactory`).
+
+        Args:
+            ms_scene: The ``ManiSkillScene`` holding every copy.
+            actors: ``(N, B)`` nested list of single-copy ``Actor`` objects.
+            offsets: ``(N, 3)`` world position of each copy's origin.
+
+        Returns:
+            The body states of the N copies.
+        """
+        return cls(ms_scene, [[a._bodies[0] for a in copy] for copy in actors], offsets)
 
     def _index_rows(self) -> None:
         self.system = self.ms_scene.px
@@ -156,14 +176,48 @@ class CpuBodies(BodyStates):
             self.system.step()
 
 
-class GpuBodies(BodyStates):
-    """ManiSkill sub-scenes on the GPU (``physx_cuda``).
+#: Builds the body states of copies built side by side in one CPU scene:
+#: ``factory(ms_scene, actors, offsets)`` with the ``ManiSkillScene``, the ``(N, B)`` nested list
+#: of single-copy ``Actor`` objects and the ``(N, 3)`` origins of the copies. The env's default
+#: is :meth:`CpuBodies.from_actors`; ``ArrangementEnv(bodies_factory=...)`` takes another.
+CopiesFactory = Callable[[Any, list[list[Any]], np.ndarray], BodyStates]
 
-    Not exercised by the test suite (these machines have no GPU); it differs from the tested
-    CPU path only inside this class.
+
+class GpuBodies(BodyStates):
+    """ManiSkill sub-scenes on the GPU (``physx_cuda``), one copy per sub-scene.
+
+    All body states live in one device buffer, ``px.cuda_rigid_body_data`` (13 float32 per body:
+    p, q wxyz, v, w, each in its sub-scene's frame). PhysX reads it only in ``_gpu_apply_all``,
+    and then every row of it, not only the rows written; it refreshes it only in
+    ``_gpu_fetch_all``. So that every write reaches the physics and no stale row is written
+    back, this class keeps one order:
+
+    1. **Fetch once after a step, before touching the buffer.** After ``px.step()`` the buffer
+       is stale; the next read or write fetches first (:meth:`_current`), once.
+    2. **Writes are staged.** :meth:`teleport` and :meth:`sleep_bodies` write into the current
+       buffer only; any number of them between two steps cost no apply.
+    3. **One apply per batch of writes, right before the step** (:meth:`step`). ManiSkill
+       asserts one ``_gpu_apply_all`` at most between two fetches: as every apply is followed
+       by a step, rule 1 puts a fetch between any two applies.
+
+    The GPU has no per-body sleep, so a body put to sleep is frozen instead: its pose and zero
+    velocities are written back after every fetch and applied before every physics step, so it
+    moves one step's worth at most before it is put back, and reads where it was frozen. A
+    frozen body stays frozen until it is teleported (a touch does not wake it, unlike on the
+    CPU; the rollout only freezes bodies nothing can reach).
+
+    Verified without a GPU: the test suite runs this class through the whole rollout against a
+    fake GPU scene (``tests/simify_gym/fake_gpu_scene.py``): ManiSkill's own ``_gpu_apply_all``
+    and ``_gpu_fetch_all`` and ``Actor`` views over a torch buffer with shuffled rows, synced
+    with real CPU PhysX copies on apply and fetch only, and raising on a second apply without a
+    fetch, a read or write of a stale buffer, or a step with writes not applied. That checks the
+    order above, the indexing, the freezing, and that rewards agree with :class:`CpuBodies`.
+    Not verified: anything of PhysX GPU itself (its contacts, solver and determinism), the real
+    buffer beyond what SAPIEN's source shows (``(bodies, 13)`` f4 rows, sub-scene frames),
+    speed and memory at large N. Only a GPU run (``benchmarks/gpu_check.py``) tells those.
 
     Args:
-        scene: The ``ManiSkillScene``.
+        scene: The ``ManiSkillScene``, its GPU simulation initialised.
         actors: One batched ``Actor`` per dynamic body, each spanning all N sub-scenes.
 
     """
@@ -171,47 +225,115 @@ class GpuBodies(BodyStates):
     def __init__(self, scene, actors: list):
         import torch
 
+        if getattr(scene, "parallel_in_single_scene", False):
+            # There ManiSkill's Actor views shift poses by the scene offsets; raw rows do not.
+            raise ValueError("GpuBodies does not support parallel_in_single_scene")
         self._torch = torch
         self.scene = scene
         self.actors = actors
         self.num_envs = scene.num_envs
         self.num_bodies = len(actors)
+        self.device = scene.device
+        self.rows = self._index_rows(actors)
+        self._flat_rows = self.rows.reshape(-1)
+        self._stale = True  # unknown until the first fetch
+        self._staged = False  # the buffer holds writes that no apply has sent to PhysX
+        shape = (self.num_envs, self.num_bodies)
+        self._frozen = torch.zeros(shape, dtype=torch.bool, device=self.device)
+        self._frozen_pose = torch.zeros((*shape, 7), dtype=torch.float32, device=self.device)
+        self._frozen_rows: torch.Tensor | None = None  # rows and data of the frozen bodies,
+        self._frozen_data: torch.Tensor | None = None  # rebuilt when the frozen set changes
+
+    def _index_rows(self, actors: list) -> torch.Tensor:
+        """``(N, B)`` row of each body in ``cuda_rigid_body_data`` (``Actor._body_data_index``)."""
+        torch = self._torch
+        shape = (self.num_envs, self.num_bodies)
+        rows = torch.full(shape, -1, dtype=torch.long, device=self.device)
+        for b, actor in enumerate(actors):
+            index = actor._body_data_index.to(device=self.device, dtype=torch.long)
+            rows[actor._scene_idxs.to(device=self.device, dtype=torch.long), b] = index
+        if bool((rows < 0).any()):
+            raise ValueError("every actor must have one body in every sub-scene")
+        return rows
+
+    def _current(self) -> torch.Tensor:
+        """The buffer, fetched first (and the frozen bodies put back) if it is stale."""
+        if self._stale:
+            self.scene._gpu_fetch_all()
+            self._stale = False
+            buffer = self.scene.px.cuda_rigid_body_data.torch()
+            rows, data = self._frozen_cache()
+            if rows.numel():
+                buffer[rows, :_STRIDE] = data
+                self._staged = True
+            return buffer
+        return self.scene.px.cuda_rigid_body_data.torch()
+
+    def _frozen_cache(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Rows of the frozen bodies and what to write there: the frozen pose, zero velocity."""
+        if self._frozen_rows is None:
+            torch = self._torch
+            index = self._frozen.nonzero(as_tuple=True)
+            pose = self._frozen_pose[index]
+            zeros = torch.zeros((pose.shape[0], _STRIDE - 7), dtype=pose.dtype, device=self.device)
+            self._frozen_rows = self.rows[index]
+            self._frozen_data = torch.cat([pose, zeros], dim=1)
+        return self._frozen_rows, self._frozen_data
+
+    def _pairs(self, env_idx: np.ndarray, body_idx: np.ndarray) -> tuple:
+        torch = self._torch
+        envs = torch.as_tensor(np.asarray(env_idx, dtype=np.int64), device=self.device)
+        bodies = torch.as_tensor(np.asarray(body_idx, dtype=np.int64), device=self.device)
+        return envs, bodies
 
     def read(self):
-        """Poses (sub-scene frame, as ManiSkill reports them) and velocities of all bodies."""
-        torch = self._torch
-        self.scene._gpu_fetch_all()
-        poses = torch.stack([a.pose.raw_pose for a in self.actors], dim=1)
-        lin = torch.stack([a.linear_velocity for a in self.actors], dim=1)
-        ang = torch.stack([a.angular_velocity for a in self.actors], dim=1)
-        poses, lin, ang = (t.double().cpu().numpy() for t in (poses, lin, ang))
-        return poses, lin, ang
+        """Poses (sub-scene frame) and velocities of all bodies: one gather, one host copy."""
+        rows = self._current()[self._flat_rows, :_STRIDE]
+        data = rows.cpu().numpy().astype(np.float64).reshape(self.num_envs, self.num_bodies, -1)
+        return data[..., 0:7], data[..., 7:10], data[..., 10:13]
 
     def teleport(self, env_idx, body_idx, poses):
-        """Write poses and zero velocities for the given (env, body) pairs, then apply."""
-        torch = self._torch
-        env_idx = np.asarray(env_idx, dtype=np.int64)
-        if env_idx.size == 0:
+        """Stage poses and zero velocities of distinct (env, body) pairs; they thaw if frozen."""
+        if np.asarray(env_idx).size == 0:
             return
-        body_idx = np.asarray(body_idx, dtype=np.int64)
-        poses = np.asarray(poses, dtype=np.float64)
-        device = self.scene.device
-        for b in np.unique(body_idx):
-            sel = body_idx == b
-            actor = self.actors[b]
-            envs = torch.as_tensor(env_idx[sel], device=device)
-            raw = actor.pose.raw_pose.clone()
-            raw[envs] = torch.as_tensor(poses[sel], dtype=raw.dtype, device=device)
-            lin = actor.linear_velocity.clone()
-            ang = actor.angular_velocity.clone()
-            lin[envs] = 0.0
-            ang[envs] = 0.0
-            actor.pose = raw
-            actor.set_linear_velocity(lin)
-            actor.set_angular_velocity(ang)
-        self.scene._gpu_apply_all()
+        buffer = self._current()
+        envs, bodies = self._pairs(env_idx, body_idx)
+        data = self._torch.zeros((envs.shape[0], _STRIDE), dtype=buffer.dtype, device=self.device)
+        poses = np.asarray(poses, dtype=np.float32).reshape(-1, 7)
+        data[:, :7] = self._torch.as_tensor(poses, device=self.device)
+        buffer[self.rows[envs, bodies], :_STRIDE] = data  # one indexed write for all bodies
+        self._frozen[envs, bodies] = False
+        self._frozen_rows = None
+        self._staged = True
+
+    def sleep_bodies(self, env_idx, body_idx):
+        """Freeze bodies where they are now (their staged pose, if just teleported)."""
+        if np.asarray(env_idx).size == 0:
+            return
+        buffer = self._current()
+        envs, bodies = self._pairs(env_idx, body_idx)
+        rows = self.rows[envs, bodies]
+        buffer[rows, 7:_STRIDE] = 0.0
+        self._frozen_pose[envs, bodies] = buffer[rows, :7]
+        self._frozen[envs, bodies] = True
+        self._frozen_rows = None
+        self._staged = True
+
+    def begin_episodes(self) -> None:
+        """Thaw every body, as the CPU backend wakes them all (the GPU system itself is kept)."""
+        self._frozen.zero_()
+        self._frozen_rows = None
 
     def step(self, num_steps):
-        """Step every sub-scene at once."""
+        """Apply the staged writes once, then step every sub-scene at once.
+
+        While bodies are frozen every physics step is fetched and applied, to put them back.
+        """
         for _ in range(num_steps):
+            if self._stale and self._frozen_cache()[0].numel():
+                self._current()
+            if self._staged:
+                self.scene._gpu_apply_all()
+                self._staged = False
             self.scene.px.step()
+            self._stale = True

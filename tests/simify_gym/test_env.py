@@ -1,5 +1,12 @@
-"""The arrangement envs: Gymnasium API, codec, known rewards, batching, seeding, bad input."""
+"""The arrangement envs: Gymnasium API, codec, known rewards, batching, seeding, bad input.
 
+``SIMIFY_TEST_SIM_BACKEND=gpu`` runs the envs these tests make on the GPU backend (default
+``cpu``; ``benchmarks/gpu_check.py`` sets it on a GPU machine). Tests marked with the ``bodies``
+parameter also run their rollouts through ``GpuBodies`` over the fake GPU scene of
+``fake_gpu_scene.py``, on the CPU.
+"""
+
+import os
 import warnings
 
 import gymnasium as gym
@@ -14,19 +21,29 @@ import simify_gym
 from simify_gym import Arrangement
 from simify_gym.builtin import builtin_scene_dir
 from tests.conftest import SIDE_X, TOWER_HEIGHT, UP, YAW_90, tile
+from tests.simify_gym.fake_gpu_scene import fake_gpu_bodies
 
 BUILTIN_IDS = ["Simify-Stacking", "Simify-Cantilever", "Simify-Dominoes"]
+#: The backend of the envs made here (not of those that name one).
+TEST_BACKEND = os.environ.get("SIMIFY_TEST_SIM_BACKEND", "cpu")
+#: Body-state backends of a CPU-built env: ``CpuBodies``, or ``GpuBodies`` on the fake scene.
+BODIES = ["cpu", "fake-gpu"]
 
 
-def make(env_id, **kwargs):
+def make(env_id, bodies="cpu", **kwargs):
     if env_id == "Simify-Scene":
         kwargs.setdefault("scene", str(builtin_scene_dir("cantilever")))
+    if bodies == "fake-gpu":
+        kwargs.update(sim_backend="cpu", bodies_factory=fake_gpu_bodies)
+    kwargs.setdefault("sim_backend", TEST_BACKEND)
     return gym.make(env_id, **kwargs)
 
 
-def exact(env_id, n, **kwargs):
+def exact(env_id, n, bodies="cpu", **kwargs):
     """An env without placement noise, unwrapped."""
-    return make(env_id, num_envs=n, placement_noise=0.0, rotation_noise=0.0, **kwargs).unwrapped
+    return make(
+        env_id, bodies, num_envs=n, placement_noise=0.0, rotation_noise=0.0, **kwargs
+    ).unwrapped
 
 
 def test_all_ids_are_registered():
@@ -50,7 +67,7 @@ def test_check_env(env_id):
 @pytest.mark.parametrize("env_id", simify_gym.ENV_IDS)
 @pytest.mark.parametrize("num_envs", [1, 64])
 def test_make_reset_step(env_id, num_envs):
-    env = make(env_id, num_envs=num_envs, sim_backend="cpu")
+    env = make(env_id, num_envs=num_envs)
     base = env.unwrapped
     obs, info = env.reset(seed=3)
     assert obs.shape == (num_envs, len(base.scene_spec.dynamic) * 7)
@@ -160,8 +177,9 @@ def test_bad_constructor_arguments():
 # ---------------------------------------------------------------- known rewards
 
 
-def test_stacking_tower_of_known_height(tower):
-    env = exact("Simify-Stacking", 2)
+@pytest.mark.parametrize("bodies", BODIES)
+def test_stacking_tower_of_known_height(tower, bodies):
+    env = exact("Simify-Stacking", 2, bodies)
     env.reset(seed=0)
     _, reward, _, _, info = env.step(env.encode(tower(2)))
     np.testing.assert_allclose(reward.numpy(), TOWER_HEIGHT, atol=0.004)
@@ -203,8 +221,9 @@ def test_cantilever_that_stands_scores_its_reach():
     env.close()
 
 
-def test_cantilever_that_falls_scores_zero():
-    env = exact("Simify-Cantilever", 2)
+@pytest.mark.parametrize("bodies", BODIES)
+def test_cantilever_that_falls_scores_zero(bodies):
+    env = exact("Simify-Cantilever", 2, bodies)
     env.reset(seed=0)
     falls = [
         [0.0, 0.02, 0.2 + 0.10 + 0.003, *UP],  # bottle on the support
@@ -293,10 +312,11 @@ def test_noise_moves_the_goals(tower):
     env.close()
 
 
-def test_blow_up_is_flagged_and_isolated(tower):
+@pytest.mark.parametrize("bodies", BODIES)
+def test_blow_up_is_flagged_and_isolated(tower, bodies):
     """A copy whose body exceeds the blow-up speed gets the task minimum; the others go on."""
     settle = {"blowup_lin_vel": 0.5}  # a drop from 0.45 m reaches ~3 m/s
-    env = exact("Simify-Stacking", 3, settle=settle)
+    env = exact("Simify-Stacking", 3, bodies, settle=settle)
     env.reset(seed=0)
     arrangement = tower(3)
     poses = np.array(arrangement.poses)
@@ -321,7 +341,9 @@ def test_rollout_scores_count_a_nan_as_the_task_minimum(env_id):
 
 
 def test_workers_spread_copies(tower):
-    env = make("Simify-Stacking", num_envs=6, placement_noise=0.0, num_workers=2).unwrapped
+    env = make(
+        "Simify-Stacking", num_envs=6, placement_noise=0.0, num_workers=2, sim_backend="cpu"
+    ).unwrapped
     env.reset(seed=0)
     _, reward, _, _, info = env.step(env.encode(tower(6)))
     assert reward.shape == (6,)
@@ -332,9 +354,10 @@ def test_workers_spread_copies(tower):
 # ---------------------------------------------------------------- drop heights
 
 
-def test_drop_mode_builds_the_tower_from_gaps_alone(tower):
+@pytest.mark.parametrize("bodies", BODIES)
+def test_drop_mode_builds_the_tower_from_gaps_alone(tower, bodies):
     """With drop heights a z of "2 mm above whatever is below" stacks the objects."""
-    env = exact("Simify-Stacking", 2, height_mode="drop")
+    env = exact("Simify-Stacking", 2, bodies, height_mode="drop")
     env.reset(seed=0)
     arrangement = tower(2)
     poses = np.array(arrangement.poses)
@@ -375,9 +398,10 @@ def test_drop_mode_encodes_gaps_in_its_own_range():
     env.close()
 
 
-def test_refilling_runs_more_rollouts_than_copies(tower):
+@pytest.mark.parametrize("bodies", BODIES)
+def test_refilling_runs_more_rollouts_than_copies(tower, bodies):
     """40 rollouts on 16 copies: finished copies take the next episode; nothing is lost."""
-    env = exact("Simify-Stacking", 40, max_copies=16)
+    env = exact("Simify-Stacking", 40, bodies, max_copies=16)
     assert env.num_copies == 16 and env.num_envs == 40
     env.reset(seed=0)
     arrangement = tower(40)
@@ -416,7 +440,7 @@ def test_worker_processes_without_a_main_guard_fail_with_a_clear_error(tmp_path)
     script = tmp_path / "unguarded.py"
     script.write_text(
         "import gymnasium as gym\nimport simify_gym\n"
-        "gym.make('Simify-Stacking', num_envs=2, num_workers=2)\n"
+        "gym.make('Simify-Stacking', num_envs=2, num_workers=2, sim_backend='cpu')\n"
     )
     done = subprocess.run(
         [sys.executable, str(script)], capture_output=True, text=True, timeout=300
