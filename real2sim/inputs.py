@@ -24,6 +24,7 @@ import shutil
 import tempfile
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -115,13 +116,23 @@ def _one_of(folder: Path, what: str, names: Sequence[str]) -> Path:
     return found[0]
 
 
-def _read_json(path: Path) -> dict:
+def read_json(path: str | os.PathLike) -> Any:
+    """Parse a JSON file, any value.
+
+    Raises:
+        Real2SimError: The file is missing or not JSON.
+    """
+    path = Path(path)
     if not path.exists():
         raise Real2SimError(path, "-", "missing")
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        return json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise Real2SimError(path, "-", f"unreadable JSON: {exc}") from exc
+
+
+def _read_json(path: Path) -> dict:
+    data = read_json(path)
     if not isinstance(data, dict):
         raise Real2SimError(path, "-", f"expected a JSON object, got {type(data).__name__}")
     bad = find_non_finite(data)

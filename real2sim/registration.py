@@ -39,6 +39,7 @@ from scipy.spatial import ConvexHull, cKDTree
 from scipy.spatial.distance import pdist
 
 from real2sim.metrics import SurfaceSamples, point_samples, sample_surface, to_open3d
+from simify_scene.geometry import invert_rigid
 
 _STAGES = (0.2, 0.08)  # coarse correspondence distances, fractions of the model's diagonal
 _ITERATIONS = 30
@@ -203,7 +204,7 @@ def _best_rigid(
         else:
             start = initial.copy()
             start[:3, :3] = _yaw(yaw)[:3, :3] @ initial[:3, :3]
-        matrix = _inverse_rigid(start)  # model_from_world: ICP moves the observation
+        matrix = invert_rigid(start)  # model_from_world: ICP moves the observation
         for distance in distances:
             matrix = _reg.registration_icp(
                 source,
@@ -213,7 +214,7 @@ def _best_rigid(
                 _reg.TransformationEstimationPointToPlane(),
                 criteria,
             ).transformation
-        world_from_model = _inverse_rigid(np.asarray(matrix))
+        world_from_model = invert_rigid(np.asarray(matrix))
         fitness, rmse = surface.fit(subset, world_from_model, scale, max_correspondence)
         key = (round(fitness, 2), -rmse)  # near-equal fitness: the tighter fit wins
         if best is None or key > best[0]:
@@ -223,11 +224,11 @@ def _best_rigid(
         to_open3d(observed.points),
         target,
         max_correspondence,
-        _inverse_rigid(best[1]),
+        invert_rigid(best[1]),
         _reg.TransformationEstimationPointToPlane(),
         criteria,
     ).transformation
-    return _inverse_rigid(np.asarray(polished))
+    return invert_rigid(np.asarray(polished))
 
 
 def _refine_scale(
@@ -344,11 +345,4 @@ def _yaw(angle: float) -> np.ndarray:
     c, s = np.cos(angle), np.sin(angle)
     out = np.eye(4)
     out[:2, :2] = [[c, -s], [s, c]]
-    return out
-
-
-def _inverse_rigid(matrix: np.ndarray) -> np.ndarray:
-    out = np.eye(4)
-    out[:3, :3] = matrix[:3, :3].T
-    out[:3, 3] = -matrix[:3, :3].T @ matrix[:3, 3]
     return out

@@ -4,8 +4,9 @@ Sub-commands: ``optimize ENV_ID`` (search an arrangement, write a plan and pictu
 ``evaluate PLAN`` (score a plan over noisy rollouts), ``envs`` (list the env ids),
 ``check-scene DIR`` (validate a scene directory and build it once), ``random ENV_ID``
 (score random arrangements: the paper's MeshGen-Rand baseline), ``real2sim INPUT --out DIR``
-(an RGB-D capture to a scene directory), ``execute PLAN`` (carry a plan out with the Panda) and
-``run CAPTURE --out DIR`` (all of them, one after the other).
+(an RGB-D capture to a scene directory), ``execute PLAN`` (carry a plan out with the Panda),
+``run CAPTURE --out DIR`` (all of them, one after the other) and ``calibrate board|table|hand-eye``
+(the camera's pose in the world from an ArUco/ChArUco board: ``camera_pose.json``).
 """
 
 from __future__ import annotations
@@ -14,10 +15,10 @@ import argparse
 import sys
 
 from simify import commands
-from simify.commands import evaluate, execute, optimize, real2sim, run, scenes
+from simify.commands import calibrate, evaluate, execute, optimize, real2sim, run, scenes
 
 #: The modules that add sub-commands, in the order ``simify --help`` lists them.
-COMMAND_MODULES = (scenes, optimize, evaluate, real2sim, execute, run)
+COMMAND_MODULES = (scenes, optimize, evaluate, real2sim, execute, run, calibrate)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -120,6 +120,14 @@ def pose_to_matrix(pose: np.ndarray) -> np.ndarray:
     return out
 
 
+def invert_rigid(matrix: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid ``(4, 4)`` transform (a rotation's inverse is its transpose)."""
+    out = np.eye(4)
+    out[:3, :3] = matrix[:3, :3].T
+    out[:3, 3] = -matrix[:3, :3].T @ matrix[:3, 3]
+    return out
+
+
 def matrix_to_pose(matrix: np.ndarray) -> np.ndarray:
     """A ``(4, 4)`` homogeneous transform to a pose ``[x, y, z, qw, qx, qy, qz]`` (``qw >= 0``)."""
     matrix = np.asarray(matrix, dtype=np.float64)
