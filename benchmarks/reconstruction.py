@@ -37,7 +37,7 @@ from real2sim.ycb_scenes import (
     render_scene,
 )
 
-RESULTS = Path(__file__).resolve().parent / "results"
+RESULTS = Path(__file__).resolve().parent.parent / "docs" / "results"
 METHODS = ("geometric", "tsdf", "hull")
 PAPER = {  # table II means: F1@1cm, normal consistency, completeness (m)
     "low": {"tsdf": (0.682, 0.765, 0.018), "generated": (0.927, 0.902, 0.004)},

@@ -145,7 +145,7 @@ class GeometricCompleter(Completer):
         fitters: dict[str, Callable[[], trimesh.Trimesh | None]] = {
             "box": lambda: fit_box(points),
             "revolution": lambda: self._revolution(points, normals, free_space, notes),
-            "sections": lambda: self._sections(points, frames),
+            "sections": lambda: self._sections(points, frames, free_space, notes),
             "extrusion": lambda: fit_extrusion(points),
             "mirror": lambda: self._mirror(points, free_space),
             "hull": lambda: hull_with_table(points),
@@ -193,10 +193,19 @@ class GeometricCompleter(Completer):
         notes.extend(fit.notes)
         return fit.mesh
 
-    @staticmethod
-    def _sections(points: np.ndarray, frames: list[RGBDFrame]) -> trimesh.Trimesh | None:
+    def _sections(
+        self, points: np.ndarray, frames: list[RGBDFrame], free_space: FreeSpace, notes: list[str]
+    ) -> trimesh.Trimesh | None:
+        """The sections fit, widened across where that scores better (see its docstring)."""
         cameras = camera_centres(frames)
-        return fit_top_mirror(points, cameras[0]) if len(cameras) else None
+        if free_space.empty or not len(cameras):
+            return None
+        fits = [fit_top_mirror(points, cameras[0]), fit_top_mirror(points, cameras[0], free_space)]
+        if fits[0] is None or fits[1] is None:
+            return fits[0] or fits[1]
+        deep, wide = (score_mesh(f, points, free_space, self.free_weight)[0] for f in fits)
+        notes.append(f"sections: widened across {wide * 1000:.2f} mm, not {deep * 1000:.2f} mm")
+        return fits[1] if wide < deep else fits[0]
 
     def _mirror(self, points: np.ndarray, free_space: FreeSpace) -> trimesh.Trimesh | None:
         if free_space.empty:
