@@ -48,6 +48,9 @@ from real2sim.observations import ObjectObservation
 CANDIDATES = ("box", "revolution", "sections", "extrusion", "mirror", "hull")
 
 _CLIP = 0.02
+#: The sections fit widened across is kept unless it scores this much worse (m): a near tie
+#: says the view cannot tell, and a whole bottle is then a better guess than half of one.
+_WIDEN_TIE = 0.0005
 #: Score added per candidate (m): on a near tie the simpler, more specific shape wins.
 _PRIOR = {
     "box": 0.0,
@@ -196,7 +199,7 @@ class GeometricCompleter(Completer):
     def _sections(
         self, points: np.ndarray, frames: list[RGBDFrame], free_space: FreeSpace, notes: list[str]
     ) -> trimesh.Trimesh | None:
-        """The sections fit, widened across where that scores better (see its docstring)."""
+        """The sections fit, widened across unless that scores worse (see its docstring)."""
         cameras = camera_centres(frames)
         if free_space.empty or not len(cameras):
             return None
@@ -205,7 +208,7 @@ class GeometricCompleter(Completer):
             return fits[0] or fits[1]
         deep, wide = (score_mesh(f, points, free_space, self.free_weight)[0] for f in fits)
         notes.append(f"sections: widened across {wide * 1000:.2f} mm, not {deep * 1000:.2f} mm")
-        return fits[1] if wide < deep else fits[0]
+        return fits[1] if wide < deep + _WIDEN_TIE else fits[0]
 
     def _mirror(self, points: np.ndarray, free_space: FreeSpace) -> trimesh.Trimesh | None:
         if free_space.empty:

@@ -149,6 +149,29 @@ def test_tall_bottle_gets_its_hidden_back_from_its_top():
     assert reach.max() < 0.02  # a 1.2 cm neck, not a hull bridged to the shoulders
 
 
+def test_bottle_half_hidden_by_a_box_gets_its_hidden_side_by_symmetry():
+    bottle = _oval_bottle()
+    e, a = np.radians(45.0), np.radians(-100.0)
+    toward = np.array([np.cos(a), np.sin(a)])  # from the bottle to the camera
+    side = np.array([-toward[1], toward[0]])
+    box = trimesh.creation.box([0.05, 0.03, 0.3])  # hides one side of the bottle, not its neck
+    box.apply_transform(trimesh.transformations.rotation_matrix(a + np.pi / 2, [0, 0, 1]))
+    box.apply_translation([*(0.09 * toward + 0.04 * side), 0.15])
+    target = np.array([0.0, 0.0, 0.1])
+    eye = target + 0.6 * np.array([np.cos(e) * toward[0], np.cos(e) * toward[1], np.sin(e)])
+    rendered = render([_table(), bottle, box], SMALL, look_at(eye, target))
+    frame = DepthNoise().apply(rendered.frame, rng=0, normals=rendered.normals)
+    mask = rendered.instance == 1
+    obs = ObjectObservation(1, frame.points_world(mask), frame.colors(mask), [mask])
+    seen = obs.points[:, :2] @ side
+    assert seen.max() < 0.02  # one side of the 9 cm bottle is not seen
+    result = make_completer("geometric").complete(obs, [frame])
+    assert result.fit == "sections"
+    reach = result.mesh.vertices[:, :2] @ side
+    assert reach.max() > 0.04  # the hidden side is rebuilt, as far as the seen one goes
+    assert abs(result.mesh.volume - bottle.volume) < 0.15 * bottle.volume
+
+
 def test_bowl_completion_is_concave():
     profile = np.array(
         [[0.0, 0.0], [0.04, 0.0], [0.07, 0.045], [0.066, 0.045], [0.037, 0.006], [0.0, 0.006]]
