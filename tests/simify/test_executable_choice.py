@@ -4,7 +4,8 @@ import numpy as np
 
 from optim.validation import ValidationResult
 from simify.executable_choice import choose_executable
-from tests.robot.test_executor import GOAL, box_scene, plan_for
+from simify_scene.plan_format import load_plan, write_plan
+from tests.robot.test_executor import GOAL, box_scene, full_plan, plan_for
 
 SUNK = [GOAL[0], GOAL[1], -0.05]  # a goal 7.5 cm into the table: no grasp is free there
 
@@ -80,5 +81,8 @@ def test_checks_stop_once_their_time_is_spent(tmp_path):
     assert len(record["checked"]) == 1  # the first is always checked
     assert not record["ok"] and chosen.index == 0
     assert record["stopped"].endswith("after 1")
+    plan = load_plan(full_plan(scene, GOAL, tmp_path / "plan.json"))
+    write_plan(tmp_path / "plan.json", {**plan, "feasibility": record})  # a valid plan field
+    assert load_plan(tmp_path / "plan.json")["feasibility"]["stopped"] == record["stopped"]
     _, _, unlimited = chooser(scene, result, max_seconds=None)
     assert unlimited["ok"] and unlimited["chosen"] == 2 and "stopped" not in unlimited
