@@ -301,7 +301,10 @@ def _table_row(task: str, method: str, group: list[dict]) -> str:
 
 def budget_of(args) -> Budget:
     """The default budget, or the quick one (a smoke test)."""
-    config = PipelineConfig(task="stacking", driver="dry-run", seed=args.seed, pictures=False)
+    # the checks run to the end: a time limit would make the chosen plan depend on the load
+    config = PipelineConfig(
+        task="stacking", driver="dry-run", seed=args.seed, pictures=False, executable_seconds=0
+    )
     if not args.quick:
         return Budget(config, executions=args.executions)
     config = replace(config, num_envs=32, generations=2, validation_candidates=8, repeats=64)

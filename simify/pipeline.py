@@ -59,6 +59,8 @@ class PipelineConfig:
         pictures: Pictures of a simulated execution.
         executable: The search keeps the best validated candidate the executor can plan
             (``simify optimize --executable``).
+        executable_seconds: Seconds of those checks at most (``--executable-seconds``; None:
+            the command's default, 0: no limit).
         base_pose: ``(x, y, yaw)`` where the arm stands (m, m, rad), for the search's check and
             the execution; None: the executor chooses, beside the objects.
         execute_args: More ``simify execute`` flags (``--host``, ...).
@@ -75,6 +77,7 @@ class PipelineConfig:
     seed: int = 0
     pictures: bool = True
     executable: bool = True
+    executable_seconds: float | None = None
     base_pose: tuple[float, float, float] | None = None
     execute_args: tuple[str, ...] = field(default_factory=tuple)
 
@@ -99,6 +102,8 @@ def stage_arguments(capture: Path, out: Path, config: PipelineConfig) -> dict[st
     base = [] if config.base_pose is None else ["--base-pose", *map(str, config.base_pose)]
     if config.executable:
         search += ["--executable", *base]
+        if config.executable_seconds is not None:
+            search += ["--executable-seconds", str(config.executable_seconds)]
     evaluation = ["evaluate", str(plan), "--repeats", str(config.repeats)]
     evaluation += ["--seed", str(12345 + config.seed), "--out"]
     evaluation += [str(out / "evaluation" / "evaluate.json")]

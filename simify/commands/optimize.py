@@ -84,6 +84,16 @@ def add_parser(sub) -> None:
         metavar="N",
         help="with --executable: candidates checked at most (default 8; about 1-10 s each)",
     )
+    from simify.executable_choice import MAX_SECONDS
+
+    opt.add_argument(
+        "--executable-seconds",
+        type=float,
+        default=MAX_SECONDS,
+        metavar="S",
+        help="with --executable: no further candidate is checked after S seconds of checks"
+        f" (default {MAX_SECONDS:.0f}; 0: no limit)",
+    )
     add_base_pose_argument(opt)  # where the arm stands, for --executable
     opt.add_argument("--seed", type=int, default=0)
     opt.add_argument("--out", default=None, help="results folder (default results/ENV_ID)")
@@ -236,6 +246,8 @@ def cmd_optimize(args) -> int:
         )
     if args.executable_checks < 1:
         raise SystemExit("simify: --executable-checks must be >= 1")
+    if args.executable_seconds < 0:
+        raise SystemExit("simify: --executable-seconds must be >= 0 (0: no limit)")
     if args.executable and args.no_validation:
         raise SystemExit(
             "simify: --executable chooses among validated candidates; drop --no-validation"
@@ -371,7 +383,7 @@ def _executable(args, env, optimizer, result, timings: dict):
     max_checks = min(args.executable_checks, env.num_envs)
     chosen, plan, record = executable_choice.choose_executable(
         env.scene_spec, result.validation, plans, scores, max_checks=max_checks,
-        base_pose=base, log=log,
+        max_seconds=args.executable_seconds or None, base_pose=base, log=log,
     )  # fmt: skip
     plan["feasibility"] = record
     return with_candidate(result, chosen), plan

@@ -165,3 +165,16 @@ def test_a_plan_the_executor_refuses_fails_the_execution_stage_and_keeps_the_res
     assert record["stages"]["execution"]["status"] == "failed"
     assert not (out / "execution" / "execution.json").exists()
     assert {p: (out / p).read_bytes() for p in kept} == kept
+
+
+def test_the_search_stage_passes_the_executable_time_limit(tmp_path):
+    from simify.cli import build_parser
+    from simify.pipeline import stage_arguments
+
+    default = stage_arguments(tmp_path, tmp_path / "out", PipelineConfig())["search"]
+    assert "--executable" in default and "--executable-seconds" not in default
+    search = stage_arguments(tmp_path, tmp_path / "out", PipelineConfig(executable_seconds=0))
+    args = build_parser().parse_args(search["search"])
+    assert args.executable and args.executable_seconds == 0.0  # 0: no limit
+    with pytest.raises(SystemExit, match="--executable-seconds must be >= 0"):
+        main([*search["search"][:-2], "--executable-seconds", "-1"])
