@@ -1,4 +1,6 @@
-"""Drivers that execute timed trajectories: ``sim``, ``dry-run`` and ``franka``, in :data:`DRIVERS`.
+"""Drivers that execute timed trajectories: ``sim``, ``dry-run``, ``franka`` and ``fake-franka``
+(the Franka driver over a simulated arm that checks its commands as libfranka does), in
+:data:`DRIVERS`.
 
 :data:`DRIVERS` is a :class:`simify_scene.registry.Registry` of lazy entries: a driver's module
 loads on first use (the simulated arm imports ManiSkill, the real one pylibfranka), so
@@ -25,6 +27,7 @@ DRIVERS: Registry[type[Driver]] = Registry("driver")
 DRIVERS.register_lazy("sim", "robot.drivers.sim:SimDriver")
 DRIVERS.register_lazy("dry-run", "robot.drivers.dry_run:DryRunDriver")
 DRIVERS.register_lazy("franka", "robot.drivers.franka:FrankaDriver")
+DRIVERS.register_lazy("fake-franka", "robot.drivers.fake_franka:FakeFrankaDriver")
 
 
 def driver_class(name: str) -> type[Driver]:

@@ -34,6 +34,9 @@ SEGMENT_STAGE = {
 }
 #: Outcomes of a segment.
 STATUSES = ("reached", "stopped", "error")
+#: Franka's published joint jerk limits (rad/s^3), panda_joint1..7 ("Robot and interface
+#: specifications"): the robot rejects a command stream whose finite-difference jerk passes them.
+PANDA_JERK_LIMITS = (7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0)
 
 
 class DriverError(RuntimeError):
@@ -363,3 +366,68 @@ def resample(traj: TimedTrajectory, dt: float) -> np.ndarray:
     out = h00 * qpos[i] + h10 * h * qvel[i] + h01 * qpos[i + 1] + h11 * h * qvel[i + 1]
     out[-1] = qpos[-1]
     return out
+
+
+def command_stream_problems(
+    name: str,
+    commands: np.ndarray,
+    previous: np.ndarray,
+    limits: JointLimits,
+    jerk: np.ndarray,
+    period: float,
+    *,
+    finished: bool = True,
+) -> list[str]:
+    """Joint position, velocity, acceleration and jerk limits of a stream of joint commands.
+
+    The velocities, accelerations and jerks are the finite differences a Franka takes of what
+    it receives, one command per ``period``: from the three commands before the stream
+    (``previous``; at rest, three copies of the pose it starts from) through the stream and,
+    when the stream ends a motion, three copies of its last command (the arm holds it, at rest).
+
+    Args:
+        name: The segment's name (every message starts with it).
+        commands: ``(K, 7)`` joint commands (rad).
+        previous: ``(3, 7)`` the commands before them, oldest first.
+        limits: Position, velocity and acceleration limits (``limits.acceleration``).
+        jerk: ``(7,)`` jerk limits (rad/s^3).
+        period: Seconds per command.
+        finished: The stream ends the motion (the arm comes to rest at its last command).
+
+    Returns:
+        At most one message per kind (the first offending command); empty when it is fine.
+    """
+    commands = np.asarray(commands, dtype=float).reshape(-1, PANDA_DOF)
+    if not len(commands):
+        return []
+    tail = np.repeat(commands[-1:], 3 if finished else 0, axis=0)
+    path = np.vstack([np.asarray(previous, dtype=float).reshape(3, PANDA_DOF), commands, tail])
+    vel = np.diff(path, axis=0) / period  # vel[k] belongs to command k - 2
+    acc = np.diff(vel, axis=0) / period  # acc[k] to command k - 1
+    jrk = np.diff(acc, axis=0) / period  # jrk[k] to command k
+    problems = []
+    outside = (commands < limits.lower) | (commands > limits.upper)
+    if outside.any():
+        i, j = (int(v) for v in np.argwhere(outside)[0])
+        problems.append(
+            f"{name}: command {i}: {limits.names[j]} = {commands[i, j]:.4f} rad is outside"
+            f" [{limits.lower[j]:.4f}, {limits.upper[j]:.4f}]"
+        )
+    n = len(commands)
+    for what, values, bound, unit, shift in (
+        ("velocity", vel, limits.velocity, "rad/s", 2),
+        ("acceleration", acc, limits.acceleration, "rad/s^2", 1),
+        ("jerk", jrk, np.asarray(jerk, dtype=float), "rad/s^3", 0),
+    ):
+        bad = np.abs(values) > bound
+        if bad.any():
+            k, j = (int(v) for v in np.argwhere(bad)[0])
+            i = k - shift
+            at = f"command {i}" if 0 <= i < n else "the stop after the last command"
+            if i < 0:
+                at = "command 0 (from the pose before it)"
+            problems.append(
+                f"{name}: {at}: {limits.names[j]} {what} {values[k, j]:.2f} {unit} exceeds"
+                f" {bound[j]:.2f} {unit}"
+            )
+    return problems

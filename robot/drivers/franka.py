@@ -2,277 +2,79 @@
 
 Nothing reaches the arm before the whole segment has been checked: the trajectory (shapes,
 finite numbers, joint and velocity limits), then the exact commands that will be streamed at
-the robot's control period (joint limits, velocities and accelerations by finite differences
-from the measured start, the TCP inside a workspace box through a forward-kinematics callback,
-and collision checks: a callback, and the executor's planner, whose world holds the scene's
-obstacles, once :meth:`FrankaDriver.use_planner` has handed it over). Commands go through an
-injected connection object (:class:`FrankaConnection`); :class:`PylibfrankaConnection` speaks
-to a real arm and :class:`FakeFranka` is a documented test double with the same interface. A
-guarded segment reads the robot's estimated external force and, past its threshold, decelerates
-to a stop and holds. Any error mid-motion stops the arm and reports the segment and its stage;
-the driver then refuses further segments until it is started again.
+the robot's control period. Those are the trajectory resampled by quintic interpolation and
+jerk-limited by a moving average (:mod:`robot.drivers.command_stream`), and every one of them
+is checked as the robot checks what it receives: joint positions, and the finite-difference
+velocities, accelerations and jerks from the commanded start at rest to the stop at rest
+(:func:`robot.drivers.base.command_stream_problems`, Franka's published limits). The TCP must
+stay inside a workspace box (a forward-kinematics callback) and the arm out of collision (a
+callback, and the executor's planner, whose world holds the scene's obstacles, with the object
+the hand carries: :mod:`robot.drivers.space_checks`), both checked at commands chosen so that
+no point of the arm moves more than ``sweep_tolerance`` between two checks. Commands go through
+an injected connection object (:class:`FrankaConnection`); :class:`PylibfrankaConnection` speaks
+to a real arm, :class:`FakeFranka` is a trivial test double with the same interface, and
+:mod:`robot.drivers.fake_franka` a simulated arm that checks what it receives as libfranka does.
+A guarded segment reads the robot's estimated external force and, past its threshold, brakes
+to rest along its direction of motion within the velocity, acceleration and jerk limits (the
+braking commands are checked like any others) and holds. Any error mid-motion stops the arm
+and reports the segment and its stage; the driver then refuses further segments until it is
+started again.
 """
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import Any, Protocol
+from dataclasses import replace
+from typing import Any
 
 import numpy as np
 
 from robot.drivers.base import (
+    PANDA_JERK_LIMITS,
     Driver,
     DriverError,
-    DriverUnavailable,
     JointLimits,
     SegmentResult,
     check_segment,
+    command_stream_problems,
     panda_limits,
-    resample,
     stage_of,
 )
+from robot.drivers.command_stream import CommandStream, smoothing_window
+from robot.drivers.franka_connection import (  # noqa: F401  (re-exported)
+    EXTRA_HINT,
+    FakeFranka,
+    FrankaConnection,
+    FrankaState,
+    PylibfrankaConnection,
+    import_pylibfranka,
+)
+from robot.drivers.space_checks import (
+    CARRYING,
+    PlannerChecks,
+    check_indices,
+    find_carried,
+    reach,
+    tcp_position,
+)
 from robot.timing import PANDA_ACC_LIMITS
-from robot.trajectory import GRIPPER_OPEN, PANDA_DOF, Segment
+from robot.trajectory import PANDA_DOF, Segment
 
-EXTRA_HINT = "pip install 'simify[franka]' (or pip install pylibfranka)"
 #: Joint acceleration limits of the Panda (rad/s^2), from Franka's datasheet.
 ACCELERATION_LIMITS = np.asarray(PANDA_ACC_LIMITS, dtype=float)
+#: Joint jerk limits of the Panda (rad/s^3), from Franka's datasheet.
+JERK_LIMITS = np.asarray(PANDA_JERK_LIMITS, dtype=float)
 #: Default TCP workspace box (m) in the scene's world frame (table top at z = 0).
 DEFAULT_WORKSPACE = ((-0.9, -0.7, -0.02), (0.7, 0.7, 0.9))
+#: A gripper command at most this wide (m) closes the hand; a measured opening wider than
+#: :data:`HELD_WIDTH` after it means something is held.
+CLOSED = 1e-3
+HELD_WIDTH = 2e-3
 
 #: ``q (7,) -> TCP position (3,), pose (7,) or 4x4 transform`` in the workspace's frame.
 ForwardKinematics = Callable[[np.ndarray], np.ndarray]
 #: ``(qpos (N, 7), segment) -> (N,) bool``, True where the arm would be in collision.
 CollisionCheck = Callable[[np.ndarray, Segment], Any]
-
-
-def planner_checks(planner: Any) -> dict[str, Any]:
-    """The ``fk`` and ``collision_check`` callbacks of :class:`FrankaDriver` from a planner.
-
-    Args:
-        planner: A :class:`robot.planning.Planner` (anything with ``fk(q)`` and
-            ``collisions(q)``) whose world holds the scene's obstacles.
-
-    Returns:
-        ``{"fk": ..., "collision_check": ...}``; the planned contact of the guarded descent
-        is allowed, any other collision is not (a guarded approach is checked: its guard is
-        for an object that is not where it was perceived).
-    """
-
-    def collision_check(qs: np.ndarray, segment: Segment) -> np.ndarray:
-        if segment.guarded and segment.name == "descent":  # planned to end in a contact
-            return np.zeros(len(qs), dtype=bool)
-        return np.array([bool(planner.collisions(q)) for q in qs])
-
-    return {"fk": planner.fk, "collision_check": collision_check}
-
-
-def import_pylibfranka() -> Any:
-    """Import ``pylibfranka`` or raise :class:`DriverUnavailable` naming the extra."""
-    try:
-        return importlib.import_module("pylibfranka")
-    except ImportError as exc:
-        raise DriverUnavailable(
-            f"the franka driver needs the optional package pylibfranka: {EXTRA_HINT}"
-        ) from exc
-
-
-@dataclass
-class FrankaState:
-    """What the driver reads from the arm once per control period.
-
-    Attributes:
-        q: ``(7,)`` measured joint positions (rad).
-        dq: ``(7,)`` measured joint velocities (rad/s).
-        external_force: ``(3,)`` estimated external force on the end effector (N).
-    """
-
-    q: np.ndarray
-    dq: np.ndarray = field(default_factory=lambda: np.zeros(PANDA_DOF))
-    external_force: np.ndarray = field(default_factory=lambda: np.zeros(3))
-
-
-class FrankaConnection(Protocol):
-    """What the driver needs of an arm.
-
-    One motion: ``begin_motion``, then per control period ``read_state`` followed by
-    ``send_joint_positions``, the last with ``finished=True``.
-    """
-
-    control_period: float
-
-    def read_state(self) -> FrankaState:
-        """The current state (inside a motion: waits for the next control period)."""
-
-    def begin_motion(self) -> None:
-        """Start streaming joint positions."""
-
-    def send_joint_positions(self, q: np.ndarray, finished: bool = False) -> None:
-        """Command joint positions for this control period."""
-
-    def move_gripper(self, width: float) -> float:
-        """Move the gripper to an opening (m), grasping when closing; returns the opening."""
-
-    def stop(self) -> None:
-        """Stop any motion now; the arm holds where it is."""
-
-    def close(self) -> None:
-        """Close the connection."""
-
-
-class PylibfrankaConnection:
-    """A :class:`FrankaConnection` over ``pylibfranka`` (a real arm; untested here).
-
-    Args:
-        host: The robot's FCI address.
-        gripper: Connect to the Franka Hand too.
-        realtime: Enforce a real-time kernel (``RealtimeConfig.kEnforce``).
-        controller_mode: ``pylibfranka.ControllerMode`` member for joint position control.
-        gripper_speed: Finger speed (m/s).
-        grasp_force: Grasp force when closing (N).
-    """
-
-    control_period = 0.001
-
-    def __init__(
-        self,
-        host: str,
-        gripper: bool = True,
-        realtime: bool = False,
-        controller_mode: str = "JointImpedance",
-        gripper_speed: float = 0.05,
-        grasp_force: float = 20.0,
-    ):
-        self._lib = import_pylibfranka()
-        config = self._lib.RealtimeConfig
-        self._robot = self._lib.Robot(host, config.kEnforce if realtime else config.kIgnore)
-        self._gripper = self._lib.Gripper(host) if gripper else None
-        self._mode = getattr(self._lib.ControllerMode, controller_mode)
-        self._control = None
-        self.gripper_speed = gripper_speed
-        self.grasp_force = grasp_force
-
-    def read_state(self) -> FrankaState:
-        """See :class:`FrankaConnection`."""
-        if self._control is not None:
-            state, _ = self._control.readOnce()
-        else:
-            state = self._robot.read_once()
-        return FrankaState(
-            q=np.asarray(state.q, dtype=float),
-            dq=np.asarray(state.dq, dtype=float),
-            external_force=np.asarray(state.O_F_ext_hat_K, dtype=float)[:3],
-        )
-
-    def begin_motion(self) -> None:
-        """See :class:`FrankaConnection`."""
-        self._control = self._robot.start_joint_position_control(self._mode)
-
-    def send_joint_positions(self, q: np.ndarray, finished: bool = False) -> None:
-        """See :class:`FrankaConnection`."""
-        if self._control is None:
-            raise DriverError("no motion in progress: begin_motion() first")
-        command = self._lib.JointPositions([float(v) for v in q])
-        command.motion_finished = bool(finished)
-        self._control.writeOnce(command)
-        if finished:
-            self._control = None
-
-    def move_gripper(self, width: float) -> float:
-        """See :class:`FrankaConnection`."""
-        if self._gripper is None:
-            raise DriverError("no gripper connection (gripper=False)")
-        if width <= 1e-3:  # closing: grasp whatever lies between the fingers
-            self._gripper.grasp(0.0, self.gripper_speed, self.grasp_force, 0.005, GRIPPER_OPEN)
-        else:
-            self._gripper.move(float(width), self.gripper_speed)
-        return float(self._gripper.read_once().width)
-
-    def stop(self) -> None:
-        """See :class:`FrankaConnection`."""
-        self._control = None
-        self._robot.stop()
-
-    def close(self) -> None:
-        """See :class:`FrankaConnection`."""
-        self._control = None
-        self._robot = None
-        self._gripper = None
-
-
-class FakeFranka:
-    """A test double for :class:`FrankaConnection`: it follows every command exactly.
-
-    Args:
-        q: Start joint positions.
-        control_period: Seconds per command.
-        fail_at: Raise ``RuntimeError`` when asked to send command number ``fail_at``
-            (counted over the fake's lifetime, from 0): an injected mid-motion fault.
-        force: Optional ``q -> (3,)`` external force (N), to exercise force guards.
-
-    Attributes:
-        commands: Every joint command received, in order.
-        finished: The ``finished`` flag of each command.
-        gripper_commands: Every gripper opening received.
-        motions: How many motions were begun.
-        stopped: Whether :meth:`stop` was called.
-    """
-
-    def __init__(
-        self,
-        q: np.ndarray,
-        control_period: float = 0.001,
-        fail_at: int | None = None,
-        force: Callable[[np.ndarray], np.ndarray] | None = None,
-    ):
-        self.q = np.asarray(q, dtype=float).copy()
-        self.control_period = control_period
-        self.fail_at = fail_at
-        self.force = force
-        self.width = GRIPPER_OPEN
-        self.commands: list[np.ndarray] = []
-        self.finished: list[bool] = []
-        self.gripper_commands: list[float] = []
-        self.motions = 0
-        self.stopped = False
-        self._active = False
-
-    def read_state(self) -> FrankaState:
-        """See :class:`FrankaConnection`."""
-        force = np.zeros(3) if self.force is None else np.asarray(self.force(self.q), float)
-        return FrankaState(q=self.q.copy(), external_force=force)
-
-    def begin_motion(self) -> None:
-        """See :class:`FrankaConnection`."""
-        self.motions += 1
-        self._active = True
-
-    def send_joint_positions(self, q: np.ndarray, finished: bool = False) -> None:
-        """See :class:`FrankaConnection`."""
-        if not self._active:
-            raise RuntimeError("command outside a motion")
-        if self.fail_at is not None and len(self.commands) == self.fail_at:
-            raise RuntimeError("communication_constraints_violation (injected fault)")
-        self.commands.append(np.asarray(q, dtype=float).copy())
-        self.finished.append(bool(finished))
-        self.q = self.commands[-1].copy()
-        self._active = not finished
-
-    def move_gripper(self, width: float) -> float:
-        """See :class:`FrankaConnection`."""
-        self.gripper_commands.append(float(width))
-        self.width = float(width)
-        return self.width
-
-    def stop(self) -> None:
-        """See :class:`FrankaConnection`."""
-        self.stopped = True
-        self._active = False
-
-    def close(self) -> None:
-        """See :class:`FrankaConnection`."""
 
 
 class CommandCheckError(DriverError):
@@ -299,15 +101,24 @@ class FrankaDriver(Driver):
             ``fk`` and ``collision_check`` are required before :meth:`start`.
         workspace: ``(low, high)`` corners of the box the TCP must stay in (m).
         pose_estimator: ``name -> pose`` callback (e.g. an RGB-D frame registered against the
-            scene's meshes) for :meth:`object_pose`.
+            scene's meshes) for :meth:`object_pose`; also how the driver finds the object the
+            hand holds after a grasp (to collision-check it).
         limits: Joint limits (the Panda's URDF limits by default).
         acceleration_limits: ``(7,)`` joint acceleration limits (rad/s^2).
-        start_tolerance: Largest distance between the measured arm and a trajectory's first
+        jerk_limits: ``(7,)`` joint jerk limits (rad/s^3).
+        start_tolerance: Largest distance between the commanded arm and a trajectory's first
             sample (rad); smaller gaps are blended out over ``blend_time``.
         blend_time: Seconds over which a start gap is blended out.
         max_tracking_error: Stop when the arm lags its command by more than this (rad).
-        stop_time: Deceleration time of a guarded stop (s).
+        stop_time: Shortest braking time of a guarded stop (s); longer where the limits need.
         check_period: Longest time between two workspace or collision checks (s).
+        sweep_tolerance: Largest distance any point of the arm (or a held object) may move
+            between two checked commands (m); see :mod:`robot.drivers.space_checks`.
+        smoothing_window: Moving-average length (commands); None: the shortest that holds the
+            jerk limits (:func:`~robot.drivers.command_stream.smoothing_window`); 1: none.
+        brake_fraction: Fraction of the acceleration limits a guarded stop brakes with.
+        contact_allowance: The guarded descent's last this many metres (TCP distance to its
+            planned end) are not collision-checked: it is planned to meet the support there.
     """
 
     name = "franka"
@@ -323,11 +134,16 @@ class FrankaDriver(Driver):
         pose_estimator: Callable[[str], np.ndarray] | None = None,
         limits: JointLimits | None = None,
         acceleration_limits: np.ndarray = ACCELERATION_LIMITS,
+        jerk_limits: np.ndarray = JERK_LIMITS,
         start_tolerance: float = 2e-3,
         blend_time: float = 0.2,
         max_tracking_error: float = 0.05,
         stop_time: float = 0.1,
         check_period: float = 0.01,
+        sweep_tolerance: float = 0.005,
+        smoothing_window: int | None = None,
+        brake_fraction: float = 0.9,
+        contact_allowance: float = 0.015,
     ):
         if connection is None:
             import_pylibfranka()  # a clear error naming the extra before anything else
@@ -340,16 +156,26 @@ class FrankaDriver(Driver):
         self.planner = planner
         self.workspace = tuple(np.asarray(c, dtype=float) for c in workspace)
         self.pose_estimator = pose_estimator
-        self.limits = limits or panda_limits()
-        self.acceleration_limits = np.asarray(acceleration_limits, dtype=float)
+        acc = np.asarray(acceleration_limits, dtype=float).reshape(PANDA_DOF)
+        self.limits = replace(limits or panda_limits(), acceleration=acc)
+        self.jerk_limits = np.asarray(jerk_limits, dtype=float).reshape(PANDA_DOF)
         self.start_tolerance = float(start_tolerance)
         self.blend_time = float(blend_time)
         self.max_tracking_error = float(max_tracking_error)
         self.stop_time = float(stop_time)
         self.check_period = float(check_period)
+        self.sweep_tolerance = float(sweep_tolerance)
+        period = connection.control_period
+        self.window = int(smoothing_window or self._default_window(period))
+        self.brake_fraction = float(brake_fraction)
+        self.contact_allowance = float(contact_allowance)
         self.scene: Any = None
         self._started = False
         self._fault: str | None = None
+        self._planner_checks: PlannerChecks | None = None
+
+    def _default_window(self, period: float) -> int:
+        return smoothing_window(self.limits.acceleration, self.jerk_limits, period)
 
     # ------------------------------------------------------------------ lifecycle
     def use_planner(self, planner: Any) -> None:
@@ -360,22 +186,24 @@ class FrankaDriver(Driver):
                 when no ``fk`` was given, its ``collisions`` the collision check.
         """
         self.planner = planner
+        self._planner_checks = None
 
-    def _checks(self) -> tuple[ForwardKinematics, list[CollisionCheck]]:
-        """The forward kinematics and every collision check a command must pass."""
-        checks = [self.collision_check] if self.collision_check is not None else []
+    def _checks(self) -> tuple[ForwardKinematics, list[CollisionCheck], PlannerChecks | None]:
+        """The forward kinematics, the collision callbacks and the planner's checks."""
+        callbacks = [self.collision_check] if self.collision_check is not None else []
         fk = self.fk
         if self.planner is not None:
-            planned = planner_checks(self.planner)
-            checks.append(planned["collision_check"])
-            fk = fk or planned["fk"]
-        if fk is None or not checks:
+            if self._planner_checks is None:
+                self._planner_checks = PlannerChecks(self.planner, self.contact_allowance)
+                self._planner_checks.carried = self.carried
+            fk = fk or self.planner.fk
+        if fk is None or not (callbacks or self._planner_checks):
             raise DriverError(
                 "the franka driver needs fk= (TCP forward kinematics, for the workspace check)"
                 " and collision_check= callbacks, or a planner (planner= or use_planner()):"
                 " nothing is sent unchecked"
             )
-        return fk, checks
+        return fk, callbacks, self._planner_checks
 
     def start(self, scene: Any, q_start: np.ndarray) -> None:
         """Check that the arm is at ``q_start`` and clear any earlier fault.
@@ -384,6 +212,8 @@ class FrankaDriver(Driver):
             DriverError: The arm is elsewhere, or there is nothing to check commands with.
         """
         self._checks()
+        if self._fault is not None:
+            self.connection.recover()
         q = np.asarray(q_start, dtype=float)
         measured = self.connection.read_state().q
         gap = float(np.abs(measured - q).max())
@@ -394,6 +224,7 @@ class FrankaDriver(Driver):
         self.scene = scene
         self._started = True
         self._fault = None
+        self.carry(None)
 
     def close(self) -> None:
         """Close the connection."""
@@ -407,6 +238,39 @@ class FrankaDriver(Driver):
             raise DriverError("the franka driver needs pose_estimator= to know object poses")
         return np.asarray(self.pose_estimator(name), dtype=float)
 
+    def carry(self, carried: Any) -> None:
+        """Check the transfer and the approach to the place with this object in the hand.
+
+        The driver finds it itself after a grasp that closed on something (the movable object
+        nearest the TCP, at :meth:`object_pose`); an executor that knows better may say.
+
+        Args:
+            carried: A :class:`~robot.drivers.space_checks.Carried`, or None (empty hand).
+        """
+        self._carried = carried
+        if self._planner_checks is not None:
+            self._planner_checks.carried = carried
+
+    @property
+    def carried(self) -> Any:
+        """The object the commands are checked with while carried, or None."""
+        return getattr(self, "_carried", None)
+
+    def _after_gripper(self, segment: Segment, width: float | None, q: np.ndarray) -> None:
+        """Track what the hand holds: found after a grasp, dropped when the hand opens."""
+        if segment.gripper is None or width is None:
+            return
+        if float(segment.gripper) > CLOSED:
+            self.carry(None)
+            return
+        found = None
+        if width > HELD_WIDTH and self.planner is not None and self.scene is not None:
+            try:
+                found = find_carried(self.scene, self.object_pose, self.planner.fk(q), q)
+            except DriverError:  # no pose estimator: the held object stays unknown
+                found = None
+        self.carry(found)
+
     # ------------------------------------------------------------------ checks
     def commands_for(self, segment: Segment, q_now: np.ndarray) -> np.ndarray:
         """The exact joint commands a segment streams from ``q_now``, after every check.
@@ -414,72 +278,70 @@ class FrankaDriver(Driver):
         Raises:
             CommandCheckError: A check failed; nothing must be sent.
         """
+        return self.plan_stream(segment, q_now)[1]
+
+    def plan_stream(
+        self, segment: Segment, q_now: np.ndarray
+    ) -> tuple[CommandStream | None, np.ndarray]:
+        """A segment's command stream from the commanded pose ``q_now``, and its commands.
+
+        Raises:
+            CommandCheckError: A check failed; nothing must be sent.
+        """
+        q_now = np.asarray(q_now, dtype=float)
         problems = check_segment(segment, self.limits, q_now, self.start_tolerance)
         if problems:
             raise CommandCheckError(problems)
         traj = segment.trajectory
         if traj is None:
-            return np.zeros((0, PANDA_DOF))
+            return None, np.zeros((0, PANDA_DOF))
         period = self.connection.control_period
-        commands = resample(traj, period)
-        gap = np.asarray(q_now, dtype=float) - np.asarray(traj.qpos[0], dtype=float)
-        t = period * np.arange(1, len(commands) + 1)
-        s = np.clip(t / max(self.blend_time, period), 0.0, 1.0)
-        commands = commands + (1 - (3 * s**2 - 2 * s**3))[:, None] * gap  # blend out the gap
-        self._check_commands(segment.name, commands, np.asarray(q_now, dtype=float), period)
-        self._check_space(segment, commands, period)
-        return commands
+        limits = (self.limits.velocity, self.limits.acceleration)
+        stream = CommandStream.plan(traj, q_now, period, self.window, self.blend_time, limits)
+        commands = stream.commands
+        self._check_commands(segment.name, commands, stream.history(commands, 0))
+        self._check_space(segment, commands, q_now, commands[-1])
+        return stream, commands
 
-    def _check_commands(
-        self, name: str, commands: np.ndarray, q_now: np.ndarray, period: float
-    ) -> None:
-        lim = self.limits
-        problems = []
-        low = commands < lim.lower
-        high = commands > lim.upper
-        if (low | high).any():
-            i, j = (int(v) for v in np.argwhere(low | high)[0])
-            problems.append(
-                f"{name}: command {i}: {lim.names[j]} = {commands[i, j]:.4f} rad is outside"
-                f" [{lim.lower[j]:.4f}, {lim.upper[j]:.4f}]"
-            )
-        path = np.vstack([q_now, commands])
-        vel = np.diff(path, axis=0) / period
-        fast = np.abs(vel) > lim.velocity
-        if fast.any():
-            i, j = (int(v) for v in np.argwhere(fast)[0])
-            problems.append(
-                f"{name}: command {i}: {lim.names[j]} velocity {vel[i, j]:.3f} rad/s exceeds"
-                f" {lim.velocity[j]:.3f} rad/s"
-            )
-        acc = np.diff(np.vstack([np.zeros(PANDA_DOF), vel, np.zeros(PANDA_DOF)]), axis=0)
-        acc /= period
-        hard = np.abs(acc) > self.acceleration_limits
-        if hard.any():
-            i, j = (int(v) for v in np.argwhere(hard)[0])
-            problems.append(
-                f"{name}: command {i}: {lim.names[j]} acceleration {acc[i, j]:.2f} rad/s^2"
-                f" exceeds {self.acceleration_limits[j]:.2f} rad/s^2 (starting or ending at rest)"
-            )
+    def _check_commands(self, name: str, commands: np.ndarray, previous: np.ndarray) -> None:
+        """Positions, velocities, accelerations and jerks, as the robot checks them."""
+        period = self.connection.control_period
+        problems = command_stream_problems(
+            name, commands, previous, self.limits, self.jerk_limits, period
+        )
         if problems:
             raise CommandCheckError(problems)
 
-    def _check_space(self, segment: Segment, commands: np.ndarray, period: float) -> None:
-        fk, collision_checks = self._checks()
-        stride = max(1, int(round(self.check_period / period)))
-        index = np.unique(np.append(np.arange(0, len(commands), stride), len(commands) - 1))
+    def _check_space(
+        self, segment: Segment, commands: np.ndarray, start: np.ndarray, end: np.ndarray
+    ) -> None:
+        """The workspace box and the collision checks, at the commands of the sweep bound.
+
+        Args:
+            segment: The segment.
+            commands: ``(K, 7)`` its commands (or a braking ramp's).
+            start: ``(7,)`` the pose before the first command.
+            end: ``(7,)`` the segment's planned last command.
+        """
+        fk, callbacks, planned = self._checks()
+        carried = self.carried if segment.name in CARRYING else None
+        radii = reach(carried.radius if carried is not None else 0.0)
+        stride = max(1, int(round(self.check_period / self.connection.control_period)))
+        index = check_indices(commands, start, radii, self.sweep_tolerance, stride)
+        tcp = np.array([tcp_position(fk(commands[i])) for i in index]).reshape(-1, 3)
         low, high = self.workspace
-        for i in index:
-            tcp = np.asarray(fk(commands[i]), dtype=float)
-            p = tcp[:3, 3] if tcp.shape == (4, 4) else tcp.reshape(-1)[:3]
-            if np.any(p < low) or np.any(p > high):
-                raise CommandCheckError(
-                    [
-                        f"{segment.name}: command {i}: TCP at {np.round(p, 3).tolist()} m leaves"
-                        f" the workspace box {low.tolist()} .. {high.tolist()}"
-                    ]
-                )
-        for check in collision_checks:
+        margin = self.sweep_tolerance  # between checks the TCP moves at most this far
+        outside = np.any((tcp < low + margin) | (tcp > high - margin), axis=1)
+        if outside.any():
+            k = int(np.argmax(outside))
+            raise CommandCheckError(
+                [
+                    f"{segment.name}: command {index[k]}: TCP at {np.round(tcp[k], 3).tolist()} m"
+                    f" leaves the workspace box {low.tolist()} .. {high.tolist()}"
+                    f" (less {margin} m, what the TCP may move between checks)"
+                ]
+            )
+        for check in callbacks:
             hits = np.asarray(check(commands[index], segment), dtype=bool)
             if hits.shape != index.shape:
                 raise CommandCheckError(
@@ -488,17 +350,17 @@ class FrankaDriver(Driver):
                 )  # fmt: skip
             if hits.any():
                 i = int(index[np.argmax(hits)])
-                what = self._collision_names(commands[i], check)
                 raise CommandCheckError(
-                    [f"{segment.name}: command {i}: the arm would be in collision{what}"]
+                    [f"{segment.name}: command {i}: the arm would be in collision"]
                 )
-
-    def _collision_names(self, q: np.ndarray, check: CollisionCheck) -> str:
-        """`` (a-b, ...)``: the colliding pairs the planner names, when the planner found them."""
-        if self.planner is None or check is self.collision_check:
-            return ""
-        pairs = self.planner.collisions(q)
-        return f" ({', '.join(pairs)})" if pairs else ""
+        if planned is not None:
+            hit = planned.first_hit(commands[index], segment, tcp, tcp_position(fk(end)))
+            if hit is not None:
+                held = f", holding {carried.name}" if carried is not None else ""
+                raise CommandCheckError(
+                    [f"{segment.name}: command {index[hit[0]]}: the arm would be in collision"
+                     f"{held} ({', '.join(hit[1])})"]
+                )  # fmt: skip
 
     # ------------------------------------------------------------------ execution
     def execute(self, segment: Segment) -> SegmentResult:
@@ -510,25 +372,27 @@ class FrankaDriver(Driver):
             q = self._safe_q()
             return SegmentResult(segment.name, "error", q, reason=f"refused: {self._fault}")
         try:
-            q_now = self.connection.read_state().q
-            commands = self.commands_for(segment, q_now)
+            q_now = self.connection.read_state().commanded
+            stream, commands = self.plan_stream(segment, q_now)
         except CommandCheckError as exc:
             reason = f"{where}: refused before sending anything: {exc}"
             return SegmentResult(segment.name, "error", self._safe_q(), reason=reason)
         except Exception as exc:  # a failed read: nothing was sent
             return self._fail(segment, f"{where}: reading the arm failed: {exc}", 0.0, 0.0)
         try:
-            return self._stream(segment, commands, where)
+            return self._stream(segment, stream, commands, where)
         except Exception as exc:  # any fault mid-motion stops the arm
             return self._fail(segment, f"{where}: error mid-motion: {exc}", 0.0, 0.0)
 
-    def _stream(self, segment: Segment, commands: np.ndarray, where: str) -> SegmentResult:
+    def _stream(
+        self, segment: Segment, stream: CommandStream | None, commands: np.ndarray, where: str
+    ) -> SegmentResult:
         conn, period = self.connection, self.connection.control_period
         max_force, sent = 0.0, 0
-        if len(commands):
+        if stream is not None and len(commands):
             baseline = conn.read_state().external_force
             conn.begin_motion()
-            previous = commands[0]
+            previous = stream.start
             for k, q in enumerate(commands):
                 try:
                     state = conn.read_state()
@@ -538,19 +402,7 @@ class FrankaDriver(Driver):
                     force = float(np.linalg.norm(state.external_force - baseline))
                     max_force = max(max_force, force)
                     if segment.guarded and force > segment.force_threshold:
-                        velocity = (previous - commands[k - 2]) / period if k > 1 else 0 * q
-                        self._decelerate(previous, velocity)
-                        progress = k / len(commands)
-                        reason = f"contact: {force:.1f} N > {segment.force_threshold:.1f} N"
-                        return SegmentResult(
-                            segment.name,
-                            "stopped",
-                            conn.read_state().q,
-                            max_force,
-                            reason=reason,
-                            time=k * period,
-                            progress=progress,
-                        )
+                        return self._guarded_stop(segment, stream, commands, k, force, max_force)
                     conn.send_joint_positions(q, finished=k == len(commands) - 1)
                     previous, sent = q, k + 1
                 except Exception as exc:  # a fault in the loop: stop and report
@@ -561,20 +413,46 @@ class FrankaDriver(Driver):
             gripper = conn.move_gripper(float(segment.gripper))
         reason = "guarded segment ended without contact" if segment.guarded else ""
         q_end = conn.read_state().q
+        self._after_gripper(segment, gripper, q_end)
         return SegmentResult(
             segment.name, "reached", q_end, max_force, gripper, reason, len(commands) * period
         )
 
-    def _decelerate(self, q: np.ndarray, velocity: np.ndarray) -> None:
-        """Ramp the commanded velocity down to zero over ``stop_time`` and end the motion."""
+    def _guarded_stop(
+        self,
+        segment: Segment,
+        stream: CommandStream,
+        commands: np.ndarray,
+        k: int,
+        force: float,
+        max_force: float,
+    ) -> SegmentResult:
+        """Brake to rest from command ``k`` on (checked first), and report the stop.
+
+        Raises:
+            DriverError: The braking commands failed a check: the caller stops the arm.
+        """
         conn, period = self.connection, self.connection.control_period
-        steps = max(1, int(round(self.stop_time / period)))
-        t = period * np.arange(1, steps + 1)
-        ramp = q + velocity * (t - t**2 / (2 * self.stop_time))[:, None]
-        ramp = np.clip(ramp, self.limits.lower, self.limits.upper)
+        ramp = stream.brake(k, self.limits.acceleration, self.brake_fraction, self.stop_time)
+        history = stream.history(commands, k)
+        try:
+            self._check_commands(segment.name, ramp, history)
+            self._check_space(segment, ramp, history[-1], commands[-1])
+        except CommandCheckError as exc:
+            raise DriverError(f"contact at {force:.1f} N, but braking is refused: {exc}") from exc
         for i, target in enumerate(ramp):
             conn.read_state()
-            conn.send_joint_positions(target, finished=i == steps - 1)
+            conn.send_joint_positions(target, finished=i == len(ramp) - 1)
+        reason = f"contact: {force:.1f} N > {segment.force_threshold:.1f} N"
+        return SegmentResult(
+            segment.name,
+            "stopped",
+            conn.read_state().q,
+            max_force,
+            reason=reason,
+            time=(k + len(ramp)) * period,
+            progress=k / len(commands),
+        )
 
     def _fail(
         self, segment: Segment, reason: str, max_force: float, elapsed: float

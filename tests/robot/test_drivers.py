@@ -239,10 +239,14 @@ def test_fake_franka_receives_exactly_the_validated_commands():
     assert result.status == "reached", result.reason
     sent = np.array(fake.commands)
     assert np.array_equal(sent, expected)
-    assert len(sent) == 2000  # 2 s at 1 kHz
+    # 2 s at 1 kHz, and the moving average's window - 1 more (it smooths the jerk)
+    extra = driver.window - 1
+    assert extra == 4 and len(sent) == 2000 + extra
     assert np.allclose(sent[-1], target)
-    assert np.allclose(sent, resample(segment.trajectory, 0.001), atol=1e-9)
-    assert fake.finished == [False] * 1999 + [True]
+    # the planned trajectory, lagged by the filter's (window - 1) / 2 ms
+    lagged = np.vstack([np.repeat(REST[None], extra // 2, 0), resample(segment.trajectory, 0.001)])
+    assert np.abs(sent[: len(lagged)] - lagged).max() < 1e-5
+    assert fake.finished == [False] * (1999 + extra) + [True]
     assert fake.gripper_commands == [0.04]
 
     def below_table(q):
@@ -273,7 +277,7 @@ def test_fake_franka_receives_exactly_the_validated_commands():
         assert "refused before sending anything" in outcome.reason, what
         why = {"limit": "upper limit", "workspace": "workspace box", "collision": "in collision"}
         assert why[what] in outcome.reason, outcome.reason
-        assert len(fake.commands) == 2000, what  # nothing more was sent
+        assert len(fake.commands) == 2000 + extra, what  # nothing more was sent
     assert "panda_joint4" in driver.execute(refused["limit"][1]).reason
 
 
@@ -303,7 +307,7 @@ def test_franka_refuses_a_trajectory_through_an_obstacle_of_the_planners_world()
             assert "in collision" in result.reason and "block" in result.reason
             assert fake.commands == [] and fake.motions == 0
         else:
-            assert len(fake.commands) == 2000 and np.allclose(fake.commands[-1], low)
+            assert len(fake.commands) == 2004 and np.allclose(fake.commands[-1], low)
 
 
 def test_fake_franka_fault_mid_motion_stops_and_reports():
@@ -314,7 +318,7 @@ def test_fake_franka_fault_mid_motion_stops_and_reports():
     result = driver.execute(Segment("transfer", smooth(REST, target, 1.0)))
     assert result.status == "error"
     assert "'transfer'" in result.reason and "stage transfer" in result.reason
-    assert "mid-motion at command 500/1000" in result.reason and "injected" in result.reason
+    assert "mid-motion at command 500/1004" in result.reason and "injected" in result.reason
     assert fake.stopped and len(fake.commands) == 500
     assert result.stage == "transfer" and 0.4 < result.progress < 0.6
     again = driver.execute(Segment("pre_place", smooth(result.qpos, target, 1.0)))
@@ -339,6 +343,6 @@ def test_fake_franka_guarded_descent_stops_on_external_force():
 
 
 def test_registry_lists_valid_names():
-    assert set(DRIVERS) == {"sim", "dry-run", "franka"}
+    assert set(DRIVERS) == {"sim", "dry-run", "franka", "fake-franka"}
     with pytest.raises(ValueError, match="dry-run"):
         make_driver("simulator")
