@@ -7,6 +7,9 @@ of a :class:`~simify_scene.correspondence.SceneCorrespondence`), from a fixed ca
 arm is not drawn. Every object gets its own colour, as real objects differ in colour: the
 project's segmenter splits touching objects by their colours
 (:func:`real2sim.segmentation.geometric.split_by_color`).
+
+The executor takes its looks through :class:`robot.camera_sources.Camera`;
+:class:`robot.camera_sources.RenderedCamera` puts a :class:`SimCamera` behind that interface.
 """
 
 from __future__ import annotations
@@ -63,6 +66,24 @@ def scene_camera(targets: np.ndarray, base_pose: np.ndarray, table_z: float) -> 
     eye = np.array([*(centre[:2] + away * (max(reach, 0.0) + CAMERA_STANDOFF)), 0.0])
     eye[2] = table_z + CAMERA_HEIGHT
     return look_at(eye, [centre[0], centre[1], table_z + 0.05])
+
+
+def default_camera_pose(
+    scene: SceneSpec, goals: dict[str, np.ndarray], base_pose: np.ndarray
+) -> np.ndarray:
+    """The rendered camera's default pose: :func:`scene_camera` over every pick and goal.
+
+    Args:
+        scene: The plan's scene (its movable objects' initial poses are the picks).
+        goals: The goal pose ``(7,)`` of each planned object.
+        base_pose: ``(7,)`` where the arm stands.
+
+    Returns:
+        ``(4, 4)`` world_from_camera, OpenCV axes.
+    """
+    targets = [o.initial_pose.as_array()[:3] for o in scene.movable]
+    targets += [np.asarray(g, dtype=np.float64)[:3] for g in goals.values()]
+    return scene_camera(np.array(targets), base_pose, scene.table.top_z)
 
 
 def object_colors(scene: SceneSpec) -> list[tuple[float, float, float]]:

@@ -36,12 +36,16 @@ class ExecuteConfig:
             not the plan's objects); ``"segmented"``, the same frames with the pixels the
             project's segmenter finds (what a real arm's camera gives), which also works in a
             driver's world (the sim driver's ``world``). The driver keeps the true poses, and
-            the outcome checks and the score use them.
+            the outcome checks and the score use them: this is the benchmark's judge. An
+            executor given a camera (``Executor(camera=...)``, ``simify execute --camera``)
+            perceives and checks by that camera's looks instead, and never asks the driver;
+            there ``"exact"`` (the default) means ``"segmented"``, and ``"registered"`` needs
+            a rendered camera of the executor's own scene.
         perception_noise: ``(position_std m, rotation_std rad)`` of a Gaussian error added to
             the exact poses (:class:`robot.perception.NoisyPoses`). None: no error.
-        camera_pose: ``(4, 4)`` world_from_camera of the registered frames' camera
-            (``"registered"``, ``"segmented"``); default :func:`robot.cameras.scene_camera`,
-            across the table from the arm.
+        camera_pose: ``(4, 4)`` world_from_camera of the registered frames' rendered camera
+            (``"registered"``, ``"segmented"``, without a camera of the executor's own);
+            default :func:`robot.cameras.default_camera_pose`, across the table from the arm.
         grasp_attempts: Tries per object at the grasp stage: an approach stopped by a contact
             (past ``approach_force`` on the hand) backs out along the approach line, and a
             grasp that did not lift the object opens the hand; then the executor looks again

@@ -13,6 +13,13 @@ A driver may simulate a world other than the executor's scene (the sim driver's 
 reconstruction's found scene against the true one). The executor still plans with its own
 scene's meshes and names, its camera draws the world (``driver.world_scene`` at
 ``driver.world_pose``), and the score is the world's task of the world's bodies.
+
+Given a camera (:class:`robot.camera_sources.Camera`: a RealSense, saved captures, or a
+rendered one), the executor sees only through it, as on a real arm, where no driver knows where
+the objects are: a look (a frame, the project's segmenter, each object's mesh registered on its
+segment: :class:`robot.perception.RegisteredPoses`) before every pick, after every lift (is the
+object in the hand?) and after every release (is it at its goal?); the lift and placement
+checks, and without ``oracle`` the score, are the looks'. Each object reports its looks.
 """
 
 from __future__ import annotations
@@ -25,7 +32,8 @@ from typing import Any
 
 import numpy as np
 
-from robot.cameras import SimCamera, scene_camera
+from robot.camera_sources import Camera, CameraError, RenderedCamera, driver_world
+from robot.cameras import default_camera_pose
 from robot.drivers.base import Driver
 from robot.execute_config import PERCEPTIONS, ExecuteConfig  # noqa: F401  (re-exported)
 from robot.motion import (
@@ -36,6 +44,8 @@ from robot.perception import NoisyPoses, RegisteredPoses, pose_surface_error, sa
 from robot.pick_planning import APPROACH, READY, plan_pick
 from robot.trajectory import GRIPPER_OPEN, STAGES, ObjectMotion, Segment, TimedTrajectory
 from simify_gym.tasks import SettledScene, make_task
+from simify_scene.geometry import matrix_to_pose, pose_to_matrix
+from simify_scene.plan_format import plan_drop_gap
 from simify_scene.scene_format import SceneSpec
 
 SHOULDER_HEIGHT = 0.333  # m above the base: where the Panda's reach is measured from
@@ -70,6 +80,10 @@ class ObjectOutcome:
         symmetry: ``""`` when the object went to the plan's goal, else the axis of the half
             turn that gave the twin goal it went to (see :mod:`robot.object_shape`).
         goal: ``(7,)`` the release pose planned to, None before planning.
+        looks: With a camera, each look's estimate of this object while it was handled, in
+            order: ``look`` (the frame's number), ``purpose`` (``"pick"``, ``"lift"``,
+            ``"release"``), ``points``, ``fitness`` and ``rmse`` (m; None where too few points
+            were seen to register) and ``source`` (how its points were found).
     """
 
     name: str
@@ -87,6 +101,7 @@ class ObjectOutcome:
     earlier_failures: list[str] = field(default_factory=list)
     symmetry: str = ""
     goal: np.ndarray | None = field(default=None, repr=False)
+    looks: list[dict[str, Any]] = field(default_factory=list)
     #: The failure can be tried again with another grasp (the hand backed out, or let go).
     retry: bool = field(default=False, repr=False)
 
@@ -108,12 +123,20 @@ class ObjectOutcome:
             "release_offset_m": None if self.release_offset is None else list(self.release_offset),
             "symmetry": self.symmetry,
             "goal_pose": None if self.goal is None else [float(v) for v in self.goal],
+            "look_count": len(self.looks),
+            "looks": [dict(look) for look in self.looks],
         }
 
 
 @dataclass
 class ExecutionReport:
-    """The whole execution."""
+    """The whole execution.
+
+    ``checks`` says what judged the lift and placement checks: ``"driver"`` (its poses),
+    ``"looks"`` (the camera's) or ``"none"`` (a dry run); ``score_from`` where the executed
+    score's poses came from (``"driver"``, ``"looks"``, None on a dry run); ``camera`` the
+    camera given, None without one.
+    """
 
     driver: str
     objects: list[ObjectOutcome]
@@ -125,6 +148,9 @@ class ExecutionReport:
     motions: list[ObjectMotion] = field(default_factory=list)
     perception_noise: dict[str, float] | None = None
     perception: str = "exact"
+    checks: str = "driver"
+    score_from: str | None = "driver"
+    camera: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready fields."""
@@ -138,6 +164,9 @@ class ExecutionReport:
             "seconds": self.seconds,
             "perception": self.perception,
             "perception_noise": self.perception_noise,
+            "checks": self.checks,
+            "score_from": self.score_from,
+            "camera": self.camera,
         }
 
 
@@ -145,6 +174,41 @@ def _noise_dict(noise: tuple[float, float] | None) -> dict[str, float] | None:
     if noise is None:
         return None
     return {"position_std": float(noise[0]), "rotation_std": float(noise[1])}
+
+
+def drop_allowance(plan: dict[str, Any]) -> float:
+    """How far below its release pose an object may come to rest (m).
+
+    A drop plan's largest gap (it lets go above whatever is below), else 0.
+    """
+    return float(plan_drop_gap(plan)[1]) if plan.get("height_mode") == "drop" else 0.0
+
+
+def placement_error(offset: np.ndarray, drop: float = 0.0) -> float:
+    """How far an object at rest is from its goal, ``offset`` (rest minus goal, m) away.
+
+    Up to ``drop`` m straight down is the plan's own drop (:func:`drop_allowance`), not an error.
+    """
+    dz = float(offset[2])
+    vertical = max(dz, 0.0) + max(-dz - drop, 0.0)
+    return float(math.hypot(float(np.linalg.norm(offset[:2])), vertical))
+
+
+def carried(planner: Planner, pose: np.ndarray, q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray:
+    """Where an object at ``pose``, held rigidly by the hand, is after ``q_from`` -> ``q_to``."""
+    hand = pose_to_matrix(planner.fk(q_to)) @ np.linalg.inv(pose_to_matrix(planner.fk(q_from)))
+    return matrix_to_pose(hand @ pose_to_matrix(np.asarray(pose, dtype=float)))
+
+
+def looks_of(perceive: RegisteredPoses, name: str, first: int = 0) -> list[dict[str, Any]]:
+    """``name``'s estimates in the looks from ``perceive.looks[first]`` on, JSON-ready."""
+    keys = ("look", "purpose", "points", "fitness", "rmse", "source")
+    records = [r for r in perceive.looks[first:] if r["name"] == name]
+    return [{k: _finite(r[k]) if k in ("fitness", "rmse") else r[k] for k in keys} for r in records]
+
+
+def _finite(value: float) -> float | None:
+    return float(value) if math.isfinite(value) else None
 
 
 def goal_poses(plan: dict[str, Any]) -> dict[str, np.ndarray]:
@@ -228,6 +292,19 @@ class Executor:
         base_pose: The robot base pose; default :func:`choose_base_pose`.
         config: Speeds, grasp budget, tolerances.
         log: Progress lines (None: quiet).
+        camera: The executor's eyes (the caller closes it): a look before every pick, after
+            every lift and after every release, each object's mesh registered on the
+            segmenter's points (``config.perception="registered"``: the renderer's, a
+            :class:`~robot.camera_sources.RenderedCamera` of the scene only). The executor then
+            never reads ``driver.object_pose`` to perceive or to check. None: poses as
+            ``config.perception`` says.
+        oracle: The driver's poses are the truth (a simulation's), to report against: each
+            pick's ``perception_error`` and the executed score. Default: True without a camera,
+            False with one (on a real arm nothing knows better than the looks).
+
+    Raises:
+        ValueError: A camera with ``config.perception_noise``, or the renderer's masks of a
+            camera that does not render this scene.
     """
 
     def __init__(
@@ -237,6 +314,8 @@ class Executor:
         base_pose: np.ndarray | None = None,
         config: ExecuteConfig | None = None,
         log: Callable[[str], None] | None = print,
+        camera: Camera | None = None,
+        oracle: bool | None = None,
     ):
         self.scene = scene
         self.driver = driver
@@ -244,18 +323,34 @@ class Executor:
         self.config = config or ExecuteConfig()
         self.say = log or (lambda _: None)
         self.observes = driver.name != "dry-run"  # a dry run moves nothing: no outcome checks
+        self.camera = camera
+        self.oracle = camera is None if oracle is None else bool(oracle)
+        self.perception = self.config.perception
+        self._drop = 0.0  # m a dropped object may rest below its release pose (set per plan)
         #: Where the executor perceives an object's pose (to plan from): the driver's pose,
-        #: with the configured pose-estimate noise, or a registered depth frame (set in run:
-        #: its camera depends on where the arm stands).
+        #: with the configured pose-estimate noise, or registered depth frames (the camera's,
+        #: else set in run: a rendered camera's pose depends on where the arm stands).
         self.perceive: Callable[[str], np.ndarray] = driver.object_pose
-        if self.config.perception_noise is not None:
+        if camera is not None:
+            if self.config.perception_noise is not None:
+                raise ValueError("perception noise is added to exact poses, not to a camera's")
+            masks = "renderer" if self.config.perception == "registered" else "segmenter"
+            self.perception = "registered" if masks == "renderer" else "segmented"
+            self.perceive = RegisteredPoses(scene, camera, masks, seed=self.config.seed)
+        elif self.config.perception_noise is not None:
             pos_std, rot_std = self.config.perception_noise
             self.perceive = NoisyPoses(driver.object_pose, pos_std, rot_std, self.config.seed)
+
+    @property
+    def by_looks(self) -> bool:
+        """The lift and placement are checked by the camera's looks (not the driver's poses)."""
+        return self.camera is not None and self.observes
 
     def run(self, plan: dict[str, Any]) -> ExecutionReport:
         """Execute every object of the plan in order; stops at the first failed object."""
         start = time.perf_counter()
         goals = goal_poses(plan)
+        self._drop = drop_allowance(plan)
         base = self.base_pose if self.base_pose is not None else choose_base_pose(self.scene, goals)
         if hasattr(self.driver, "base_pose"):
             self.driver.base_pose = base
@@ -267,7 +362,7 @@ class Executor:
         outcomes: list[ObjectOutcome] = []
         motions: list[ObjectMotion] = []
         try:
-            if self.config.perception in ("registered", "segmented"):
+            if self.camera is None and self.config.perception in ("registered", "segmented"):
                 self.perceive = self._registered(goals, base)
             for name in plan["order"]:
                 outcome, motion, q = self._one(planner, name, goals, q)
@@ -284,32 +379,22 @@ class Executor:
         finally:
             self.driver.close()
         expected = float(plan["expected"]["task_score_mean"])
-        return ExecutionReport(
-            self.driver.name,
-            outcomes,
-            base,
-            reward,
-            score,
-            expected,
-            time.perf_counter() - start,
-            motions,
-            _noise_dict(self.config.perception_noise),
-            self.config.perception,
-        )
-
-    def _simulated(self) -> tuple[SceneSpec, Callable[[str], np.ndarray]]:
-        """The scene the driver simulates and how to read its bodies: a driver's world (the
-        sim driver's true scene, ``world_pose``), else the executor's own at ``object_pose``.
-        """
-        scene = getattr(self.driver, "world_scene", None)
-        if scene is None or not hasattr(self.driver, "world_pose"):
-            return self.scene, self.driver.object_pose
-        return scene, self.driver.world_pose
+        report = ExecutionReport(
+            self.driver.name, outcomes, base, reward, score, expected,
+            time.perf_counter() - start, motions, _noise_dict(self.config.perception_noise),
+            self.perception,
+        )  # fmt: skip
+        report.checks = "looks" if self.by_looks else "driver" if self.observes else "none"
+        report.score_from = None if not self.observes else "driver" if self.oracle else "looks"
+        report.camera = None if self.camera is None else repr(self.camera)
+        return report
 
     def _check_world(self) -> None:
         """Refuse the renderer's masks of a world whose bodies are not the executor's objects."""
-        world = self._simulated()[0]
-        if self.config.perception != "registered" or same_scene(world, self.scene):
+        world = driver_world(self.driver, self.scene)[0]
+        if self.camera is not None or self.config.perception != "registered":
+            return  # a camera's masks were checked when the executor was made
+        if same_scene(world, self.scene):
             return
         raise ValueError(
             "perception 'registered' takes each object's pixels from the renderer's ids,"
@@ -321,22 +406,27 @@ class Executor:
         """A registered-frame perception whose camera draws what the driver simulates."""
         camera_pose = self.config.camera_pose
         if camera_pose is None:
-            targets = [o.initial_pose.as_array()[:3] for o in self.scene.movable]
-            targets += [g[:3] for g in goals.values()]
-            camera_pose = scene_camera(np.array(targets), base, self.scene.table.top_z)
-        scene, poses = self._simulated()
-        camera = SimCamera(scene, poses, camera_pose, seed=self.config.seed)
+            camera_pose = default_camera_pose(self.scene, goals, base)
+        camera = RenderedCamera.of_world(
+            self.driver, self.scene, camera_pose, seed=self.config.seed
+        )
         masks = "renderer" if self.config.perception == "registered" else "segmenter"
         return RegisteredPoses(self.scene, camera, masks, seed=self.config.seed)
+
+    @property
+    def _eyes(self) -> RegisteredPoses:
+        """The registered looks (only called where the executor perceives by them)."""
+        assert isinstance(self.perceive, RegisteredPoses), type(self.perceive)
+        return self.perceive
 
     # ------------------------------------------------------------------ one object
     def _poses(self) -> dict[str, np.ndarray]:
         if isinstance(self.perceive, RegisteredPoses):
-            self.perceive.look()  # a new frame before each object
+            self.perceive.look("pick")  # a new frame before each object
         return {o.name: self.perceive(o.name) for o in self.scene.objects}
 
     def _perception_error(self, name: str, perceived: np.ndarray) -> dict[str, float] | None:
-        if not self.observes or self.perceive == self.driver.object_pose:
+        if not self.observes or not self.oracle or self.perceive == self.driver.object_pose:
             return None
         truth = self.driver.object_pose(name)
         surface = pose_surface_error(self.scene.object(name).visual, perceived, truth)
@@ -348,6 +438,7 @@ class Executor:
         failed_grasps: list[np.ndarray] = []
         earlier: list[str] = []
         planning = 0.0
+        first = len(self.perceive.looks) if isinstance(self.perceive, RegisteredPoses) else 0
         for attempt in range(1, self.config.grasp_attempts + 1):
             outcome, motion, q, grasp = self._attempt(planner, name, goals, q, failed_grasps)
             planning += outcome.planning_seconds
@@ -358,13 +449,23 @@ class Executor:
             self.say(f"{name}: {outcome.reason}; looking again (attempt {attempt + 1})")
         outcome.attempts, outcome.earlier_failures = attempt, earlier
         outcome.planning_seconds = planning
-        if outcome.ok and isinstance(self.perceive, RegisteredPoses):
-            self.perceive.expect(name, outcome.goal)  # the next look starts where it was put
+        if isinstance(self.perceive, RegisteredPoses):
+            if outcome.ok and not self.by_looks:
+                self.perceive.expect(name, outcome.goal)  # the next look starts where it was put
+            outcome.looks = looks_of(self.perceive, name, first)
         return outcome, motion, q
 
     def _attempt(self, planner: Planner, name: str, goals: dict, q: np.ndarray, failed: list):
         t0 = time.perf_counter()
-        poses = self._poses()
+        try:
+            poses = self._poses()
+        except CameraError as exc:
+            unseen = ObjectOutcome(name, "planning", False, f"no look before the pick: {exc}")
+            return unseen, None, q, None
+        if self.camera is not None and not self._eyes.seen(name):
+            # a pose never seen (the scene's, or a look's long ago) is no place for the hand
+            unseen = ObjectOutcome(name, "planning", False, "not seen by the look before the pick")
+            return unseen, None, q, None
         seen = self._perception_error(name, poses[name])
         if seen is not None:
             seen["seconds"] = time.perf_counter() - t0
@@ -386,27 +487,20 @@ class Executor:
         results = []
         q = motion.segments[0].trajectory.qpos[0]
         release_error, offset = math.nan, None
-        # the lift is judged against where the object truly was, not where it was perceived
-        start_z = self.driver.object_pose(name)[2] if self.observes else pick[2]
+        # the lift is judged against where the object truly was (the driver's pose), or, by
+        # looks, where the look before the pick saw it
+        truth = self.observes and not self.by_looks
+        start_z = self.driver.object_pose(name)[2] if truth else pick[2]
 
         def failed(stage: str, reason: str):
             return self._failed(name, stage, reason, counts, planning, results), q
 
-        for segment in motion.segments:
-            stopped = any(
-                r.segment in ("pre_place", "descent") and r.status == "stopped" for r in results
-            )
-            if segment.name == "descent" and stopped:
-                continue  # the way down met its contact already (the object slid in the hand)
-            if segment.name == "release" and stopped:
-                # Contact reached early: open the hand where the arm stopped.
-                segment = Segment("release", None, gripper=segment.gripper)
-            if segment.name == "retreat" and stopped:
-                # The guard stopped the descent early: retreat from where the arm is.
-                retreat = plan_retreat(planner, q, APPROACH, speed=self.config.speed)
-                if not isinstance(retreat, TimedTrajectory):
-                    return failed("placement", f"retreat after the guarded stop: {retreat}")
-                segment = Segment("retreat", retreat, gripper=segment.gripper)
+        for planned in motion.segments:
+            segment = self._after_stop(planner, planned, results, q)
+            if isinstance(segment, str):
+                return failed("placement", segment)
+            if segment is None:
+                continue
             result = self.driver.execute(segment)
             results.append(result)
             q = np.asarray(result.qpos, dtype=float)
@@ -417,14 +511,17 @@ class Executor:
             down = segment.name == "descent" or (
                 segment.name == "pre_place" and result.status == "stopped"
             )
-            if self.observes and down:
+            if truth and down:
                 # Placement is judged where the hand lets go: the goal pose is a release pose
                 # (the plan may drop an object from above, as its simulation did).
                 offset = self.driver.object_pose(name)[:3] - goal[:3]
                 release_error = float(np.linalg.norm(offset))
                 offset = tuple(float(v) for v in offset)
             if self.observes and segment.name == "lift":
-                lifted = self.driver.object_pose(name)[2] - start_z
+                try:
+                    lifted = self._lifted(planner, name, pick, start_z, results)
+                except CameraError as exc:
+                    return failed("grasp", f"no look after the lift: {exc}")
                 if lifted < 0.05:
                     reason = f"object not in the hand after the lift (rose {lifted * 100:.1f} cm)"
                     opened = self.driver.execute(Segment("release", None, gripper=GRIPPER_OPEN))
@@ -432,20 +529,89 @@ class Executor:
                     outcome, q = failed("grasp", reason)
                     outcome.retry = opened.ok  # the hand is open above the table again
                     return outcome, np.asarray(opened.qpos, dtype=float)
-        error = math.nan
+        return self._placed(name, goal, release_error, offset, failed, results, counts, planning, q)
+
+    def _after_stop(self, planner, segment: Segment, results: list, q) -> Segment | str | None:
+        """``segment`` as it runs after a guarded stop on the way down.
+
+        Returns:
+            The segment to run, None to skip it, or why it cannot run.
+        """
+        stopped = any(
+            r.segment in ("pre_place", "descent") and r.status == "stopped" for r in results
+        )
+        if not stopped:
+            return segment
+        if segment.name == "descent":
+            return None  # the way down met its contact already (the object slid in the hand)
+        if segment.name == "release":
+            return Segment("release", None, gripper=segment.gripper)  # open where it stopped
+        if segment.name == "retreat":
+            # The guard stopped the descent early: retreat from where the arm is.
+            retreat = plan_retreat(planner, q, APPROACH, speed=self.config.speed)
+            if not isinstance(retreat, TimedTrajectory):
+                return f"retreat after the guarded stop: {retreat}"
+            return Segment("retreat", retreat, gripper=segment.gripper)
+        return segment
+
+    def _placed(self, name, goal, error, offset, failed, results, counts, planning, q):
+        """The outcome once every segment ran.
+
+        Judged where the object was let go (the driver's pose then, ``error`` and ``offset``),
+        or by the look after the release.
+        """
         if self.observes:
             if hasattr(self.driver, "hold"):
                 self.driver.hold(self.config.settle_time)
-            error = release_error
+            if self.by_looks:
+                try:
+                    error, offset = self._released(name, goal)
+                except CameraError as exc:
+                    return failed("placement", f"no look after the release: {exc}")
+                if offset is None:
+                    return failed("placement", "not seen by the look after the release")
             if error > self.config.place_tolerance:
                 outcome, q = failed("placement", f"released {error * 100:.1f} cm from its goal")
                 outcome.position_error, outcome.release_offset = error, offset
                 return outcome, q
+        else:
+            error = math.nan
         outcome = ObjectOutcome(
             name, "done", True, "", counts, planning, error, [r.to_dict() for r in results]
         )
         outcome.release_offset = offset
         return outcome, q
+
+    def _lifted(self, planner: Planner, name: str, pick, start_z: float, results) -> float:
+        """How far the object rose in the lift (m): the driver's pose, or a look's."""
+        if not self.by_looks:
+            return float(self.driver.object_pose(name)[2] - start_z)
+        grasped = next(r.qpos for r in results if r.segment == "grasp")
+        held = carried(planner, pick, grasped, results[-1].qpos)
+        eyes = self._eyes
+        eyes.expect(name, held)  # where it is if it is in the hand
+        eyes.look("lift")
+        if not eyes.seen(name):
+            # Seen nowhere, so not where it was on the table (a segment there is refound):
+            # hidden in the hand, or knocked out of view; the look after the release tells.
+            self.say(f"{name}: not seen after the lift; the look after the release checks it")
+            return float(held[2] - start_z)
+        return float(eyes(name)[2] - start_z)
+
+    def _released(self, name: str, goal: np.ndarray) -> tuple[float, tuple | None]:
+        """A look after the release.
+
+        Returns:
+            The placement error (:func:`placement_error`) and where the object came to rest
+            minus its goal (m); ``(nan, None)`` where the look did not see it.
+        """
+        eyes = self._eyes
+        eyes.expect(name, goal)
+        eyes.look("release")
+        if not eyes.seen(name):
+            return math.nan, None
+        offset = eyes(name)[:3] - np.asarray(goal, dtype=float)[:3]
+        return placement_error(offset, self._drop), tuple(float(v) for v in offset)
 
     def _back_out(self, planner, name, result, counts, planning, results):
         """An approach stopped by a contact (or blocked): back out along the approach line."""
@@ -474,11 +640,16 @@ class Executor:
         """The task reward and score of where the objects came to rest (None on a dry run).
 
         With a driver's world, the world's task of its true bodies (a plan is judged by what it
-        did to the world, not by the executor's picture of it).
+        did to the world, not by the executor's picture of it). Without an oracle (a camera on
+        a real arm), the scene's task of the poses in the last look.
         """
         if not self.observes:
             return None, None
-        scene, pose = self._simulated()
+        scene, pose = driver_world(self.driver, self.scene)
+        if not self.oracle:
+            if isinstance(self.perceive, RegisteredPoses) and not self.perceive.frames:
+                return None, None  # the camera never gave a frame: nothing to score
+            scene, pose = self.scene, self.perceive
         task = make_task(scene)
         poses = np.stack([pose(o.name) for o in scene.dynamic])[None]
         fell = poses[..., 2] < scene.table.top_z - 0.05

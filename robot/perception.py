@@ -9,10 +9,11 @@ placement noise a plan's expected score averages over (``plan.json``'s ``placeme
 exactly. The driver, and the simulation behind it, keep the true poses.
 
 :class:`RegisteredPoses` runs the real pipeline's pose estimate instead: a depth frame from a
-fixed camera (:class:`robot.cameras.SimCamera`, with a depth sensor's noise), and ICP of each
-object's mesh onto its points. The points of an object are the renderer's (its instance ids:
-exact masks) or the project's segmenter's (:func:`assign_segments`: what a real camera gives).
-Its error is whatever the registration's is (the executor measures it against the driver's
+camera (:class:`robot.camera_sources.Camera`: a RealSense, saved captures, or the rendered
+camera with a depth sensor's noise), and ICP of each object's mesh onto its points. The points
+of an object are the renderer's (its instance ids: exact masks, a rendered camera only) or the
+project's segmenter's (:func:`assign_segments`: what a real camera gives). Its error is
+whatever the registration's is (in simulation the executor measures it against the driver's
 poses: ``ObjectOutcome.perception_error``).
 """
 
@@ -27,6 +28,7 @@ import trimesh
 from real2sim.frames import Real2SimError, RGBDFrame
 from real2sim.registration import register
 from real2sim.segmentation import make_segmenter
+from robot.camera_sources import Camera, RenderedCamera
 from robot.cameras import SimCamera
 from robot.segment_assignment import MIN_POINTS, assign_segments, distance_to
 from simify_scene.geometry import (
@@ -112,54 +114,73 @@ def pose_surface_error(mesh: trimesh.Trimesh, estimate: np.ndarray, truth: np.nd
 class RegisteredPoses:
     """Poses as the real pipeline estimates them: a depth frame of the scene, registered by ICP.
 
-    Each :meth:`look` captures a frame with the camera (:class:`robot.cameras.SimCamera`: the
-    world as it truly is, which may be another scene than the executor's, with the depth
-    sensor's noise; the arm is not drawn), and then each object's pose is found by registering
-    its complete mesh onto its points (:func:`real2sim.registration.register`, as
-    ``examples/execute_real.py`` does with a real frame), starting from where the object was
-    last estimated to be: the scene's pose at first, the goal once the executor has placed it
-    (:meth:`expect`); where that fits badly (fewer than :data:`REFIT_BELOW` of the points, or
-    an RMS above :data:`REFIT_RMSE`: the object fell over, or ICP found a local minimum), from
-    each of its sides down at the points' centre as well, and the best fit wins. An object
-    seen by fewer than :data:`MIN_POINTS` points keeps its last estimate.
+    Each :meth:`look` captures a frame with the camera (a :class:`~robot.camera_sources.Camera`:
+    a real one, saved captures, or a :class:`~robot.camera_sources.RenderedCamera` of the world
+    as it truly is, which may be another scene than the executor's, with the depth sensor's
+    noise and no arm drawn), and then each object's pose is found by registering its complete
+    mesh onto its points (:func:`real2sim.registration.register`), starting from where the
+    object was last estimated to be: the scene's pose at first, then where the executor says
+    it should be (:meth:`expect`: the goal once placed, the hand's carry after a lift); where
+    that fits badly (fewer than :data:`REFIT_BELOW` of the points, or an RMS above
+    :data:`REFIT_RMSE`: the object fell over, or ICP found a local minimum), from each of its
+    sides down at the points' centre as well, and the best fit wins. An object seen by fewer
+    than :data:`MIN_POINTS` points keeps its last estimate (:meth:`seen` says which).
 
     The points of an object are, with ``masks="renderer"``, its pixels in the renderer's
-    instance image (exact masks; the camera must then draw the executor's own scene), and with
-    ``masks="segmenter"`` the segments that the project's segmenter
+    instance image (exact masks; the camera must then be a rendered one drawing the executor's
+    own scene), and with ``masks="segmenter"`` the segments that the project's segmenter
     (``make_segmenter("geometric")``) finds in the frame, given to the objects by
     :func:`assign_segments` from where each was last estimated. A frame the segmenter cannot
     use leaves every object at its last estimate.
 
     Args:
         scene: The executor's scene (its meshes are registered, its names are asked for).
-        camera: The camera the frames come from.
+        camera: The camera the frames come from (a bare :class:`~robot.cameras.SimCamera` is
+            put behind :class:`~robot.camera_sources.RenderedCamera`).
         masks: ``"renderer"`` or ``"segmenter"`` (:data:`MASKS`).
         seed: Seed of the registration's sampling.
 
     Attributes:
-        looks: Per estimate: ``name``, ``points`` (points registered), ``fitness`` (NaN where
+        frames: Frames captured so far.
+        looks: Per estimate: ``name``, ``look`` (the frame's number, from 1), ``purpose`` (what
+            the look was for, as :meth:`look` was told), ``points`` (points registered),
+            ``fitness`` and ``rmse`` (the registration's inlier RMS distance, m; both NaN where
             too few points were seen to register), ``segments`` (how many the segmenter found,
             0 where it failed; None with the renderer's masks), ``source`` (``"renderer"``, or
             how the segments were given: ``"segment"``, ``"split"``, ``"refound"``, ``""`` for
             none) and ``reason`` (why the segmenter gave nothing; empty otherwise).
 
     Raises:
-        ValueError: An unknown ``masks``, or the renderer's masks of another scene than
-            ``scene`` (its instance ids number the camera's objects, not these).
+        ValueError: An unknown ``masks``, or the renderer's masks of a camera that renders
+            nothing, or of another scene than ``scene`` (its instance ids number the camera's
+            objects, not these).
     """
 
-    def __init__(self, scene: SceneSpec, camera: SimCamera, masks: str = "renderer", seed: int = 0):
+    def __init__(
+        self, scene: SceneSpec, camera: Camera | SimCamera, masks: str = "renderer", seed: int = 0
+    ):
         if masks not in MASKS:
             raise ValueError(f"unknown masks {masks!r}; valid: {', '.join(MASKS)}")
-        if masks == "renderer" and not same_scene(camera.scene, scene):
-            raise ValueError(
-                f"the renderer's masks number the camera's objects (scene {camera.scene.name!r}),"
-                f" not the executor's (scene {scene.name!r}): use masks='segmenter'"
-            )
+        if isinstance(camera, SimCamera):
+            camera = RenderedCamera.wrap(camera)
+        if masks == "renderer":
+            if not isinstance(camera, RenderedCamera):
+                raise ValueError(
+                    f"the renderer's masks come with rendered frames only, not {camera!r}'s:"
+                    " use masks='segmenter'"
+                )
+            if not same_scene(camera.scene, scene):
+                raise ValueError(
+                    "the renderer's masks number the camera's objects (scene"
+                    f" {camera.scene.name!r}), not the executor's (scene {scene.name!r}):"
+                    " use masks='segmenter'"
+                )
         self.scene, self.camera, self.masks = scene, camera, masks
         self.seed = int(seed)
         self.segmenter = make_segmenter("geometric") if masks == "segmenter" else None
+        self.frames = 0
         self.looks: list[dict[str, Any]] = []
+        self._purpose = ""
         self._prior = {o.name: o.initial_pose.as_array() for o in scene.objects}
         self._frame = None
         self._points: dict[str, np.ndarray] = {}
@@ -168,11 +189,20 @@ class RegisteredPoses:
         self._reason = ""
         self._estimates: dict[str, np.ndarray] = {}
 
-    def look(self) -> None:
-        """Take a new frame: the next poses are estimated from it."""
-        frame, instance = self.camera.capture()
-        self._frame, self._estimates = frame, {}
-        if self.masks == "renderer":
+    def look(self, purpose: str = "") -> None:
+        """Take a new frame: the next poses are estimated from it.
+
+        Args:
+            purpose: What the look is for (e.g. ``"pick"``), recorded with its estimates.
+
+        Raises:
+            CameraError: The camera gave no frame (the estimates stay those of the last one).
+        """
+        frame = self.camera.capture()
+        self.frames += 1
+        self._frame, self._estimates, self._purpose = frame, {}, purpose
+        if self.masks == "renderer" and isinstance(self.camera, RenderedCamera):  # see __init__
+            instance = self.camera.instance
             self._points = {
                 o.name: frame.points_world(instance == k + 1)  # 0 is the table
                 for k, o in enumerate(self.scene.objects)
@@ -223,12 +253,15 @@ class RegisteredPoses:
             return self._estimates[name].copy()
         self.scene.object(name)  # an unknown name is refused before anything is recorded
         points = self._points.get(name, np.empty((0, 3)))
-        estimate, fitness = self._fit(name, points)
+        estimate, fitness, rmse = self._fit(name, points)
         self.looks.append(
             {
                 "name": name,
+                "look": self.frames,
+                "purpose": self._purpose,
                 "points": int(len(points)),
                 "fitness": fitness,
+                "rmse": rmse,
                 "segments": self._segments,
                 "source": self._sources.get(name, ""),
                 "reason": self._reason,
@@ -238,14 +271,21 @@ class RegisteredPoses:
         self._estimates[name] = estimate
         return estimate.copy()
 
-    def _fit(self, name: str, points: np.ndarray) -> tuple[np.ndarray, float]:
-        """The pose registered on ``points`` and its fitness; too few: the prior and NaN."""
+    def seen(self, name: str) -> bool:
+        """Whether the last frame's estimate of ``name`` was registered (enough points)."""
+        self(name)
+        last = next(r for r in reversed(self.looks) if r["name"] == name)
+        return bool(np.isfinite(last["fitness"]))
+
+    def _fit(self, name: str, points: np.ndarray) -> tuple[np.ndarray, float, float]:
+        """The pose registered on ``points``, its fitness and RMSE; too few: the prior, NaN."""
         prior = self._prior[name]
         if len(points) < MIN_POINTS:
-            return prior.copy(), float("nan")
+            return prior.copy(), float("nan"), float("nan")
         obj = self.scene.object(name)
         fit = self._register(obj.visual, points, prior)
-        return above_table(matrix_to_pose(fit.transform), obj, self.scene.table.top_z), fit.fitness
+        pose = above_table(matrix_to_pose(fit.transform), obj, self.scene.table.top_z)
+        return pose, fit.fitness, fit.inlier_rmse
 
     def _register(self, mesh: trimesh.Trimesh, points: np.ndarray, prior: np.ndarray):
         """ICP from the last estimate; if it fits badly, from every side down (a fallen object)."""

@@ -221,7 +221,8 @@ def test_cli_refuses_a_plan_of_another_scene(tmp_path, capsys):
 
 
 def test_execute_real_example_rehearses_from_a_frame(tmp_path, monkeypatch):
-    """examples/execute_real.py --dry-run: poses from a rendered frame, commands checked."""
+    """examples/execute_real.py --dry-run: poses from a saved capture (simify execute --camera
+    DIR), commands checked."""
     import runpy
     import sys
 
@@ -250,6 +251,10 @@ def test_execute_real_example_rehearses_from_a_frame(tmp_path, monkeypatch):
     runpy.run_path(str(example), run_name="__main__")
     report = json.loads((tmp_path / "real" / "execution.json").read_text())
     assert report["driver"] == "dry-run" and report["objects"][0]["ok"]
+    # one look, before the pick (a dry run moves nothing: nothing to check after it)
+    (look,) = report["objects"][0]["looks"]
+    assert look["purpose"] == "pick" and look["fitness"] > 0.9
+    assert report["checks"] == "none" and report["camera"].startswith("FolderCamera")
     assert validate_file(tmp_path / "real" / "trajectories.json") == []
 
 
@@ -313,6 +318,87 @@ def test_sim_places_a_box_from_a_registered_depth_frame(tmp_path, capsys):
     args = ["execute", str(plan_path), "--driver", "dry-run", "--perception", "registered"]
     assert main([*args, "--perception-noise", "plan"]) == 2
     assert "exact poses only" in capsys.readouterr().err
+
+
+def _blind(grasp_closes: bool = True):
+    """The simulated arm, which the executor must never ask where an object is (a real arm
+    cannot tell it); ``grasp_closes=False``: its hand stays open at the grasp."""
+    import dataclasses
+
+    from robot.drivers.sim import SimDriver
+    from robot.trajectory import GRIPPER_OPEN
+
+    class Blind(SimDriver):
+        def object_pose(self, name):
+            raise AssertionError(f"the executor asked the driver where {name!r} is")
+
+        def execute(self, segment):
+            if segment.name == "grasp" and not grasp_closes:
+                segment = dataclasses.replace(segment, gripper=GRIPPER_OPEN)
+            return super().execute(segment)
+
+    return Blind()
+
+
+def _looking(scene, driver, **config):
+    """An executor that sees the driver's world only through a rendered camera."""
+    from robot.camera_sources import RenderedCamera
+    from robot.cameras import default_camera_pose
+    from robot.executor import ExecuteConfig
+
+    goals = {"box": np.array([*GOAL, 1.0, 0.0, 0.0, 0.0])}
+    base = choose_base_pose(scene, goals)
+    camera = RenderedCamera.of_world(driver, scene, default_camera_pose(scene, goals, base))
+    return Executor(scene, driver, base, ExecuteConfig(**config), log=None, camera=camera)
+
+
+def test_sim_places_a_box_by_its_looks_without_asking_the_driver(tmp_path):
+    scene = box_scene(tmp_path)
+    driver = _blind()
+    report = _looking(scene, driver).run(plan_for(scene, GOAL))
+    (outcome,) = report.objects
+    assert outcome.ok, outcome.reason
+    # a look before the pick, after the lift (in the hand?) and after the release (placed?)
+    assert [k["purpose"] for k in outcome.looks] == ["pick", "lift", "release"]
+    assert all(k["fitness"] > 0.95 and 0 < k["rmse"] < 0.003 for k in outcome.looks)
+    data = report.to_dict()
+    assert data["objects"][0]["look_count"] == 3 and data["checks"] == "looks"
+    assert data["perception"] == "segmented" and data["camera"].startswith("RenderedCamera")
+    # no oracle: no perception error against the truth, and the score is the last look's
+    assert outcome.perception_error is None and data["score_from"] == "looks"
+    assert report.executed_score == pytest.approx(50.0, abs=1.0)
+    # the look after the release saw the box where the simulation has it at rest
+    rest = driver.snapshots()[-1].objects["box"]
+    assert np.linalg.norm(np.add(GOAL, outcome.release_offset) - rest[:3]) < 0.003
+    assert outcome.position_error < 0.01
+
+
+def test_the_look_after_the_lift_sees_a_box_left_on_the_table(tmp_path):
+    scene = box_scene(tmp_path)
+    report = _looking(scene, _blind(grasp_closes=False), grasp_attempts=1).run(
+        plan_for(scene, GOAL)
+    )
+    (outcome,) = report.objects
+    assert not outcome.ok and outcome.stage == "grasp", outcome.reason
+    assert "not in the hand after the lift" in outcome.reason
+    assert [k["purpose"] for k in outcome.looks] == ["pick", "lift"]
+    # not near the hand, where it would be if held: found on the table instead, still there
+    lift = outcome.looks[-1]
+    assert lift["source"] == "refound" and lift["fitness"] > 0.95
+
+
+def test_cli_execute_with_the_sim_camera_checks_by_looks_and_reports_the_truth(tmp_path, capsys):
+    scene = box_scene(tmp_path)
+    plan = full_plan(scene, GOAL, tmp_path / "plan.json")
+    out = tmp_path / "run"
+    assert main(["execute", str(plan), "--camera", "sim", "--no-pictures", "--out", str(out)]) == 0
+    assert "box: placed [3 looks, fitness" in capsys.readouterr().out
+    report = json.loads((out / "execution.json").read_text())
+    (box,) = report["objects"]
+    assert report["checks"] == "looks" and report["perception"] == "segmented"
+    # a simulation knows the truth: the pick's perception error, and the score, are its
+    assert report["score_from"] == "driver" and box["perception_error"]["position_m"] < 0.005
+    assert [k["purpose"] for k in box["looks"]] == ["pick", "lift", "release"]
 
 
 class _FirstLookOff:

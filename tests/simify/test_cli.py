@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from simify.cli import main
@@ -206,3 +207,53 @@ def test_optimize_names_the_valid_env_ids_and_evaluate_a_missing_plan(tmp_path, 
     assert main(["evaluate", str(missing)]) == 2
     err = capsys.readouterr().err
     assert "no_plan.json" in err and "does not exist" in err
+
+
+def test_execute_on_a_real_arm_needs_a_camera_and_says_so_before_it_connects(
+    tmp_path, capsys, monkeypatch
+):
+    from tests.robot.test_executor import GOAL, box_scene, full_plan
+
+    plan = full_plan(box_scene(tmp_path), GOAL, tmp_path / "plan.json")
+    arm = ["execute", str(plan), "--driver", "franka", "--host", "172.16.0.2",
+           "--base-pose", "-0.5", "0", "0", "--out", str(tmp_path / "run")]  # fmt: skip
+
+    def refused(*extra) -> str:
+        assert main([*arm, *extra]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("simify execute: error:"), err
+        return err
+
+    for extra in ((), ("--perception", "exact")):  # no camera: no poses on a real arm
+        err = refused(*extra)
+        assert "franka driver sees the objects only through a camera (none was given)" in err
+        assert "--camera realsense --camera-pose camera_pose.json, or --camera DIR" in err
+    for extra in (("--camera", "sim"), ("--perception", "segmented")):  # no simulation to draw
+        assert "--camera sim draws a simulation" in refused(*extra)
+    assert "needs its pose" in refused("--camera", "realsense")
+    pose = tmp_path / "camera_pose.json"
+    pose.write_text(json.dumps({"world_from_camera": np.eye(4).tolist()}))
+    monkeypatch.setitem(sys.modules, "pyrealsense2", None)  # the extra is not installed
+    assert "pip install 'simify[realsense]'" in refused("--camera", "realsense", "--camera-pose",
+                                                          str(pose))  # fmt: skip
+    assert "unknown camera" in refused("--camera", str(tmp_path / "no_captures"))
+    capture = tmp_path / "captures"
+    capture.mkdir()
+    assert "no capture folders" in refused("--camera", str(capture))
+    assert "--perception registered takes the renderer's masks" in refused(
+        "--camera", str(capture), "--perception", "registered"
+    )
+    assert "--perception exact takes the driver's poses" in refused(
+        "--camera", str(capture), "--perception", "exact"
+    )
+    # a camera that works: then the arm is connected to (here: its extra is missing)
+    from real2sim.frames import Intrinsics, RGBDFrame
+    from real2sim.inputs import write_input
+
+    k = Intrinsics(fx=50.0, fy=50.0, cx=16.0, cy=12.0, width=32, height=24)
+    frame = RGBDFrame(np.zeros((24, 32, 3), np.uint8), np.full((24, 32), 0.8, np.float32), k,
+                      np.eye(4))  # fmt: skip
+    write_input(capture / "look_000", [frame])
+    monkeypatch.setitem(sys.modules, "pylibfranka", None)
+    assert "pip install 'simify[franka]'" in refused("--camera", str(capture))
+    assert not (tmp_path / "run").exists()  # nothing was executed, nothing written
