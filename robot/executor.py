@@ -371,6 +371,11 @@ class Executor:
                 offset = self.driver.object_pose(name)[:3] - goal[:3]
                 release_error = float(np.linalg.norm(offset))
                 offset = tuple(float(v) for v in offset)
+            if self.by_looks and down:  # the same, by a look with the object still in the hand
+                try:
+                    release_error, offset = self._released(name, goal, "place", drop=0.0)
+                except CameraError as exc:
+                    return failed("placement", f"no look before the release: {exc}")
             if self.observes and segment.name == "lift":
                 try:
                     lifted = self._lifted(planner, name, pick, start_z, results)
@@ -411,19 +416,22 @@ class Executor:
     def _placed(self, name, goal, error, offset, failed, results, counts, planning, q):
         """The outcome once every segment ran.
 
-        Judged where the object was let go (the driver's pose then, ``error`` and ``offset``),
-        or by the look after the release.
+        Judged where the object was let go: the driver's pose then, or the look then
+        (``error`` and ``offset``); by looks, a look after the release follows, and judges where
+        the one before did not see the object.
         """
         if self.observes:
             if hasattr(self.driver, "hold"):
                 self.driver.hold(self.config.settle_time)
             if self.by_looks:
                 try:
-                    error, offset = self._released(name, goal)
+                    after = self._released(name, goal, "release", drop=self._drop)
                 except CameraError as exc:
                     return failed("placement", f"no look after the release: {exc}")
+                if offset is None:  # the hand hid it before the release: judged where it lies
+                    error, offset = after
                 if offset is None:
-                    return failed("placement", "not seen by the look after the release")
+                    return failed("placement", "not seen before or after the release")
             if error > self.config.place_tolerance:
                 outcome, q = failed("placement", f"released {error * 100:.1f} cm from its goal")
                 outcome.position_error, outcome.release_offset = error, offset
@@ -452,20 +460,23 @@ class Executor:
             return float(held[2] - start_z)
         return float(eyes(name)[2] - start_z)
 
-    def _released(self, name: str, goal: np.ndarray) -> tuple[float, tuple | None]:
-        """A look after the release.
+    def _released(
+        self, name: str, goal: np.ndarray, purpose: str, drop: float
+    ) -> tuple[float, tuple | None]:
+        """A look at the release pose: ``"place"``, the hand about to let go (where a placement
+        is judged, as a plan's goal is a release pose), or ``"release"``, once it came to rest.
 
         Returns:
-            The placement error (:func:`placement_error`) and where the object came to rest
-            minus its goal (m); ``(nan, None)`` where the look did not see it.
+            The placement error (:func:`placement_error`, ``drop`` m straight down allowed) and
+            where the object was minus its goal (m); ``(nan, None)`` where it was not seen.
         """
         eyes = self._eyes
         eyes.expect(name, goal)
-        eyes.look("release")
+        eyes.look(purpose)
         if not eyes.seen(name):
             return math.nan, None
         offset = eyes(name)[:3] - np.asarray(goal, dtype=float)[:3]
-        return placement_error(offset, self._drop), tuple(float(v) for v in offset)
+        return placement_error(offset, drop), tuple(float(v) for v in offset)
 
     def _back_out(self, planner, name, result, counts, planning, results):
         """An approach stopped by a contact (or blocked): back out along the approach line."""

@@ -358,11 +358,12 @@ def test_sim_places_a_box_by_its_looks_without_asking_the_driver(tmp_path):
     report = _looking(scene, driver).run(plan_for(scene, GOAL))
     (outcome,) = report.objects
     assert outcome.ok, outcome.reason
-    # a look before the pick, after the lift (in the hand?) and after the release (placed?)
-    assert [k["purpose"] for k in outcome.looks] == ["pick", "lift", "release"]
+    # a look before the pick, after the lift (in the hand?), before the release (placed where
+    # the hand lets go?) and after it
+    assert [k["purpose"] for k in outcome.looks] == ["pick", "lift", "place", "release"]
     assert all(k["fitness"] > 0.95 and 0 < k["rmse"] < 0.003 for k in outcome.looks)
     data = report.to_dict()
-    assert data["objects"][0]["look_count"] == 3 and data["checks"] == "looks"
+    assert data["objects"][0]["look_count"] == 4 and data["checks"] == "looks"
     assert data["perception"] == "segmented" and data["camera"].startswith("RenderedCamera")
     # no oracle: no perception error against the truth, and the score is the last look's
     assert outcome.perception_error is None and data["score_from"] == "looks"
@@ -392,13 +393,13 @@ def test_cli_execute_with_the_sim_camera_checks_by_looks_and_reports_the_truth(t
     plan = full_plan(scene, GOAL, tmp_path / "plan.json")
     out = tmp_path / "run"
     assert main(["execute", str(plan), "--camera", "sim", "--no-pictures", "--out", str(out)]) == 0
-    assert "box: placed [3 looks, fitness" in capsys.readouterr().out
+    assert "box: placed [4 looks, fitness" in capsys.readouterr().out
     report = json.loads((out / "execution.json").read_text())
     (box,) = report["objects"]
     assert report["checks"] == "looks" and report["perception"] == "segmented"
     # a simulation knows the truth: the pick's perception error, and the score, are its
     assert report["score_from"] == "driver" and box["perception_error"]["position_m"] < 0.005
-    assert [k["purpose"] for k in box["looks"]] == ["pick", "lift", "release"]
+    assert [k["purpose"] for k in box["looks"]] == ["pick", "lift", "place", "release"]
 
 
 class _FirstLookOff:
