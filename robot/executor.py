@@ -181,6 +181,7 @@ class Executor:
         self.oracle = camera is None if oracle is None else bool(oracle)
         self.perception = self.config.perception
         self._drop = 0.0  # m a dropped object may rest below its release pose (set per plan)
+        self._held: tuple[np.ndarray, np.ndarray] | None = None  # see _execute
         #: Where the executor perceives an object's pose (to plan from): the driver's pose,
         #: with the configured pose-estimate noise, or registered depth frames (the camera's,
         #: else set in run: a rendered camera's pose depends on where the arm stands).
@@ -341,6 +342,7 @@ class Executor:
         results = []
         q = motion.segments[0].trajectory.qpos[0]
         release_error, offset = math.nan, None
+        self._held = None  # by looks: the object's pose in the hand after the lift, and q then
         # the lift is judged against where the object truly was (the driver's pose), or, by
         # looks, where the look before the pick saw it
         truth = self.observes and not self.by_looks
@@ -376,6 +378,13 @@ class Executor:
                     release_error, offset = self._released(name, goal, "place", drop=0.0)
                 except CameraError as exc:
                     return failed("placement", f"no look before the release: {exc}")
+                if offset is None and self._held is not None:
+                    # out of view (a drop from high up): where the hand holds it, carried
+                    # rigidly from where the look after the lift saw it
+                    held = carried(planner, self._held[0], self._held[1], q)
+                    offset = tuple(float(v) for v in held[:3] - np.asarray(goal)[:3])
+                    release_error = placement_error(np.asarray(offset))
+                    self.say(f"{name}: out of view at its release; judged by the hand's pose")
             if self.observes and segment.name == "lift":
                 try:
                     lifted = self._lifted(planner, name, pick, start_z, results)
@@ -449,15 +458,18 @@ class Executor:
         if not self.by_looks:
             return float(self.driver.object_pose(name)[2] - start_z)
         grasped = next(r.qpos for r in results if r.segment == "grasp")
-        held = carried(planner, pick, grasped, results[-1].qpos)
+        lifted_q = np.asarray(results[-1].qpos, dtype=float)
+        held = carried(planner, pick, grasped, lifted_q)
         eyes = self._eyes
         eyes.expect(name, held)  # where it is if it is in the hand
         eyes.look("lift")
+        self._held = (held, lifted_q)
         if not eyes.seen(name):
             # Seen nowhere, so not where it was on the table (a segment there is refound):
             # hidden in the hand, or knocked out of view; the look after the release tells.
             self.say(f"{name}: not seen after the lift; the look after the release checks it")
             return float(held[2] - start_z)
+        self._held = (eyes(name), lifted_q)  # where the hand holds it
         return float(eyes(name)[2] - start_z)
 
     def _released(

@@ -527,3 +527,14 @@ def test_cli_execute_stands_the_arm_where_the_plans_check_did(tmp_path):
                  "--base-pose", "-0.6", "0", "0"]) == 0  # fmt: skip
     base = json.loads((out / "execution.json").read_text())["base_pose"]
     assert np.allclose(base[:2], [-0.6, 0.0])
+
+
+def test_a_drop_from_out_of_view_is_judged_where_the_hand_lets_go(tmp_path):
+    scene = box_scene(tmp_path)
+    high = [GOAL[0], GOAL[1], 0.55]  # let go 55 cm up, above the camera's view
+    report = _looking(scene, _blind()).run(plan_for(scene, high))
+    (outcome,) = report.objects
+    place = next(k for k in outcome.looks if k["purpose"] == "place")
+    assert place["points"] == 0  # the hand held it out of view
+    assert outcome.ok, outcome.reason  # judged by the hand's pose, not where the box fell
+    assert outcome.position_error < 0.01
