@@ -44,8 +44,9 @@ def rehearse(plan: Path, out: Path, seed: int) -> dict:
     """One execution on the fake arm through the rendered camera; its report's summary."""
     start = time.perf_counter()
     argv = ["execute", str(plan), "--driver", "fake-franka", "--camera", "sim", "--no-pictures"]
-    code = simify([*argv, "--seed", str(seed), "--out", str(out)])
-    report = json.loads((out / "execution.json").read_text()) if code == 0 else None
+    code = simify([*argv, "--seed", str(seed), "--out", str(out)])  # 1: not all placed
+    written = out / "execution.json"
+    report = json.loads(written.read_text()) if code in (0, 1) and written.exists() else None
     if report is None:
         return {"seed": seed, "exit": code, "placed": 0, "objects": []}
     objects = [

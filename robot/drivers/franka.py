@@ -412,7 +412,9 @@ class FrankaDriver(Driver):
         if segment.gripper is not None:
             gripper = conn.move_gripper(float(segment.gripper))
         reason = "guarded segment ended without contact" if segment.guarded else ""
-        q_end = conn.read_state().q
+        # the next motion starts where the robot's own reference stands (libfranka refuses a
+        # start away from q_d), so that is where the segment ended for the planner too
+        q_end = conn.read_state().commanded
         self._after_gripper(segment, gripper, q_end)
         return SegmentResult(
             segment.name, "reached", q_end, max_force, gripper, reason, len(commands) * period
@@ -447,7 +449,7 @@ class FrankaDriver(Driver):
         return SegmentResult(
             segment.name,
             "stopped",
-            conn.read_state().q,
+            conn.read_state().commanded,
             max_force,
             reason=reason,
             time=(k + len(ramp)) * period,

@@ -359,6 +359,14 @@ def test_executor_places_a_box_with_the_fake_franka(tmp_path):
     carried = []
     carry = driver.carry
     driver.carry = lambda c: (carried.append(None if c is None else c.name), carry(c))
+    ends, execute = [], driver.execute
+
+    def recorded(segment):
+        result = execute(segment)
+        ends.append((np.asarray(result.qpos), driver.connection.read_state().commanded))
+        return result
+
+    driver.execute = recorded
     report = Executor(scene, driver, log=None).run(plan_for(scene, GOAL))
     (outcome,) = report.objects
     assert outcome.ok and outcome.stage == "done", outcome.reason
@@ -369,6 +377,9 @@ def test_executor_places_a_box_with_the_fake_franka(tmp_path):
     assert "box" in carried and carried[-1] is None  # found after the grasp, dropped at release
     assert len(driver.connection.commands) > 5000
     assert report.executed_score == pytest.approx(50.0, abs=1.0)
+    # each segment ends where the robot's reference stands, which the next must start from
+    # (the simulated arm lags it by a few mrad, as a real one does by less)
+    assert ends and all(np.allclose(q, commanded, atol=1e-9) for q, commanded in ends)
 
 
 def test_cli_rehearses_on_the_fake_franka_through_the_sim_camera(tmp_path, capsys):
