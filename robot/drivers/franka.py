@@ -70,6 +70,8 @@ DEFAULT_WORKSPACE = ((-0.9, -0.7, -0.02), (0.7, 0.7, 0.9))
 #: :data:`HELD_WIDTH` after it means something is held.
 CLOSED = 1e-3
 HELD_WIDTH = 2e-3
+#: A command within this of the pose the arm holds (rad, every joint) does not move it.
+STILL = 1e-6
 
 #: ``q (7,) -> TCP position (3,), pose (7,) or 4x4 transform`` in the workspace's frame.
 ForwardKinematics = Callable[[np.ndarray], np.ndarray]
@@ -341,6 +343,13 @@ class FrankaDriver(Driver):
                     f" (less {margin} m, what the TCP may move between checks)"
                 ]
             )
+        # A command at the pose the arm already holds cannot take it into anything: where it
+        # touches there (a release at the end of a descent that met its support), it already
+        # does, and refusing to open the hand would leave the object held.
+        moving = np.abs(commands[index] - np.asarray(start, dtype=float)).max(axis=1) > STILL
+        index, tcp = index[moving], tcp[moving]
+        if not len(index):
+            return
         for check in callbacks:
             hits = np.asarray(check(commands[index], segment), dtype=bool)
             if hits.shape != index.shape:

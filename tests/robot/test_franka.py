@@ -170,6 +170,19 @@ def test_collision_checks_hold_the_sweep_bound():
     assert fake.commands == []
 
 
+def test_a_still_arm_opens_its_hand_where_it_touches_but_does_not_move_into_contact():
+    """A release at the end of a descent that met its support: the arm is already there."""
+    touching = lambda qs, seg: np.ones(len(qs), dtype=bool)  # noqa: E731  (every pose collides)
+    still = Segment("release", smooth(REST, REST, 0.2), gripper=0.08)
+    fake = FakeFranka(REST)
+    result = driver_for(fake, collision_check=touching).execute(still)
+    assert result.ok, result.reason
+    assert fake.gripper_commands == [0.08]
+    moving = Segment("retreat", smooth(REST, REST + 0.05 * np.eye(7)[0], 0.5))
+    result = driver_for(fake, collision_check=touching).execute(moving)
+    assert result.status == "error" and "would be in collision" in result.reason
+
+
 def test_the_held_object_is_collision_checked_while_carried():
     """A block the arm passes over but a carried 10 cm box hanging under the hand hits."""
     import trimesh
