@@ -348,17 +348,12 @@ def resample(traj: TimedTrajectory, dt: float) -> np.ndarray:
     Returns:
         ``(K, 7)`` joint targets, ``K = ceil(duration / dt)`` (1 for a single sample).
     """
-    times = np.asarray(traj.times, dtype=float)
     qpos = np.asarray(traj.qpos, dtype=float)
     qvel = np.asarray(traj.qvel, dtype=float)
-    duration = float(times[-1] - times[0])
-    steps = max(1, int(np.ceil(duration / dt - 1e-9)))
-    t = np.minimum(times[0] + dt * np.arange(1, steps + 1), times[-1])
-    if len(times) == 1:
+    steps, intervals = control_intervals(traj.times, dt)
+    if intervals is None:
         return np.repeat(qpos[:1], steps, axis=0)
-    i = np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(times) - 2)
-    h = (times[i + 1] - times[i])[:, None]
-    s = (t - times[i])[:, None] / h
+    i, h, s = intervals
     h00 = 2 * s**3 - 3 * s**2 + 1
     h10 = s**3 - 2 * s**2 + s
     h01 = -2 * s**3 + 3 * s**2
@@ -366,6 +361,27 @@ def resample(traj: TimedTrajectory, dt: float) -> np.ndarray:
     out = h00 * qpos[i] + h10 * h * qvel[i] + h01 * qpos[i + 1] + h11 * h * qvel[i + 1]
     out[-1] = qpos[-1]
     return out
+
+
+def control_intervals(times, dt: float) -> tuple[int, tuple | None]:
+    """The control steps of a trajectory sampled at ``times`` and where each target falls.
+
+    Target ``k`` is at ``(k + 1) * dt`` after the first sample, the last one at the last
+    sample.
+
+    Returns:
+        ``(K, (i, h, s))``: ``K = ceil(duration / dt)`` targets (at least 1); for each, the
+        sample interval ``i`` it falls in, that interval's length ``h`` and the fraction ``s``
+        of it elapsed (both ``(K, 1)``); ``(K, None)`` for a single sample.
+    """
+    times = np.asarray(times, dtype=float)
+    steps = max(1, int(np.ceil((times[-1] - times[0]) / dt - 1e-9)))
+    if len(times) == 1:
+        return steps, None
+    t = np.minimum(times[0] + dt * np.arange(1, steps + 1), times[-1])
+    i = np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(times) - 2)
+    h = (times[i + 1] - times[i])[:, None]
+    return steps, (i, h, (t - times[i])[:, None] / h)
 
 
 def command_stream_problems(

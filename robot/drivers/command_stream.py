@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from robot.drivers.base import control_intervals
 from robot.trajectory import TimedTrajectory
 
 #: The filter keeps the worst-case jerk at this fraction of the jerk limit.
@@ -59,15 +60,11 @@ def resample_quintic(traj: TimedTrajectory, dt: float) -> np.ndarray:
     Returns:
         ``(K, 7)`` joint targets, ``K = ceil(duration / dt)`` (1 for a single sample).
     """
-    times = np.asarray(traj.times, dtype=float)
     q, v, a = (np.asarray(x, dtype=float) for x in (traj.qpos, traj.qvel, traj.qacc))
-    steps = max(1, int(np.ceil((times[-1] - times[0]) / dt - 1e-9)))
-    if len(times) == 1:
+    steps, intervals = control_intervals(traj.times, dt)
+    if intervals is None:
         return np.repeat(q[:1], steps, axis=0)
-    t = np.minimum(times[0] + dt * np.arange(1, steps + 1), times[-1])
-    i = np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(times) - 2)
-    h = (times[i + 1] - times[i])[:, None]
-    s = (t - times[i])[:, None] / h
+    i, h, s = intervals
     s3, s4, s5 = s**3, s**4, s**5
     out = (
         (1 - 10 * s3 + 15 * s4 - 6 * s5) * q[i]
