@@ -203,9 +203,9 @@ class GeometricCompleter(Completer):
         cameras = camera_centres(frames)
         if free_space.empty or not len(cameras):
             return None
-        fits = [fit_top_mirror(points, cameras[0]), fit_top_mirror(points, cameras[0], free_space)]
+        fits = fit_top_mirror(points, cameras[0], free_space)
         if fits[0] is None or fits[1] is None:
-            return fits[0] or fits[1]
+            return fits[1] if fits[0] is None else fits[0]
         deep, wide = (score_mesh(f, points, free_space, self.free_weight)[0] for f in fits)
         notes.append(f"sections: widened across {wide * 1000:.2f} mm, not {deep * 1000:.2f} mm")
         return fits[1] if wide < deep + _WIDEN_TIE else fits[0]

@@ -114,27 +114,28 @@ def stacked_sections(
 
 def fit_top_mirror(
     points: np.ndarray, camera: np.ndarray, widen_with: FreeSpace | None = None
-) -> trimesh.Trimesh | None:
+) -> tuple[trimesh.Trimesh | None, trimesh.Trimesh | None]:
     """The points and their mirror image about :func:`top_mirror_plane`, as
-    :func:`stacked_sections`; None if the mirror adds no hidden back (:data:`HIDDEN_BACK`) or
-    the sections are degenerate.
+    :func:`stacked_sections`, and with ``widen_with`` that fit widened; each None if the mirror
+    adds no hidden back (:data:`HIDDEN_BACK`), the sections are degenerate, or (the widened
+    one) ``widen_with`` is None.
 
-    With ``widen_with``, both are mirrored across the width too, about the middle of the top,
-    and the images kept where that space was not seen through. That fills a side an occluder
-    hides (a box in front of a bottle's right half); it widens an object whose top is off its
-    middle (a mustard bottle's nozzle), so the caller scores both.
+    Widened, both are mirrored across the width too, about the middle of the top, and the
+    images kept where that space was not seen through. That fills a side an occluder hides (a
+    box in front of a bottle's right half); it widens an object whose top is off its middle (a
+    mustard bottle's nozzle), so the caller scores both.
     """
     normal, offset = top_mirror_plane(points, camera)
     depth = points[:, :2] @ normal  # grows away from the camera
     front, seen_back = np.percentile(depth, [0.5, 99.5])
     if 2.0 * offset - front < seen_back + HIDDEN_BACK:
-        return None
+        return None, None
     cloud = np.vstack([points, mirror_points(points, normal, offset)])
-    if widen_with is not None:
-        across = np.array([normal[1], -normal[0]])
-        top = points[:, 2] > top_height(points) - TOP_SLAB
-        middle = float(np.percentile(points[top, :2] @ across, [1, 99]).mean())
-        widened = mirror_points(cloud, across, middle)
-        seen_through, _ = widen_with.test(widened)
-        cloud = np.vstack([cloud, widened[~seen_through]])
-    return stacked_sections(cloud)
+    if widen_with is None:
+        return stacked_sections(cloud), None
+    across = np.array([normal[1], -normal[0]])
+    top = points[:, 2] > top_height(points) - TOP_SLAB
+    middle = float(np.percentile(points[top, :2] @ across, [1, 99]).mean())
+    widened = mirror_points(cloud, across, middle)
+    seen_through, _ = widen_with.test(widened)
+    return stacked_sections(cloud), stacked_sections(np.vstack([cloud, widened[~seen_through]]))
