@@ -11,8 +11,8 @@ does instead of lagging ``v * damping / stiffness`` behind. The state read back 
 simulation's: joint positions and velocities, the held command ``q_d``, and the external force
 on the hand, the net contact force on the hand and fingers from everything else, low-passed.
 
-Past libfranka's collision thresholds (:data:`REFLEX_FORCE`, the upper Cartesian force
-thresholds libfranka's examples set with ``setCollisionBehavior``: 20 N along each axis) the
+Past the upper Cartesian force thresholds of ``setCollisionBehavior`` (until the driver sets
+its own, :data:`REFLEX_FORCE`: the 20 N along each axis libfranka's examples set) the
 arm stops with ``cartesian_reflex``, and it refuses to move again until :meth:`SimFranka.recover`
 (libfranka's ``automaticErrorRecovery``). :class:`SimGripper` is a ``franka::Gripper``:
 ``move(width, speed)`` and ``grasp(width, speed, force, epsilon_inner, epsilon_outer)``,
@@ -27,12 +27,13 @@ from typing import Any
 
 import numpy as np
 
-from robot.drivers.franka import FrankaDriver, FrankaState
+from robot.drivers.franka import CollisionBehavior, FrankaDriver, FrankaState
 from robot.drivers.franka_monitor import REFLEX, CommandMonitor, FrankaError
 from robot.drivers.sim import SimDriver
 from robot.trajectory import GRIPPER_OPEN, PANDA_DOF, Segment
 
-#: libfranka examples' ``setDefaultBehavior`` upper force thresholds (N), x, y, z.
+#: libfranka examples' ``setDefaultBehavior`` upper force thresholds (N), x, y, z: the fake's
+#: reflex until :meth:`SimFranka.set_collision_behavior` sets others.
 REFLEX_FORCE = (20.0, 20.0, 20.0)
 #: Time constant of the external-force estimate's low-pass filter (s): a contact impulse in
 #: one physics step is not a sustained force (Franka's estimate is filtered too).
@@ -185,6 +186,19 @@ class SimFranka:
         """See :class:`~robot.drivers.franka.FrankaConnection`."""
         self._fault = None
 
+    def set_collision_behavior(self, behavior: CollisionBehavior) -> None:
+        """See :class:`~robot.drivers.franka.FrankaConnection`: the reflex's force thresholds.
+
+        Raises:
+            FrankaError: A motion is running (libfranka refuses the command then).
+        """
+        if self._active:
+            detail = "setCollisionBehavior during a motion"
+            raise self._raise(
+                FrankaError(["command_rejected"], detail, "CommandException")
+            )  # fmt: skip
+        self.reflex_force = np.asarray(behavior.force[:3], dtype=float)
+
     def close(self) -> None:
         """Close the simulation."""
         self._active = False
@@ -328,7 +342,6 @@ class FakeFrankaDriver(FrankaDriver):
     Args:
         franka: Keyword arguments of :class:`~robot.drivers.franka.FrankaDriver` (not
             ``connection``).
-        reflex_force: See :class:`SimFranka`.
         grasp_force: See :class:`SimFranka`.
         **sim_kwargs: Keyword arguments of :class:`~robot.drivers.sim.SimDriver`.
     """
@@ -338,14 +351,13 @@ class FakeFrankaDriver(FrankaDriver):
     def __init__(
         self,
         franka: dict[str, Any] | None = None,
-        reflex_force: tuple = REFLEX_FORCE,
         grasp_force: float = 20.0,
         **sim_kwargs: Any,
     ):
         sim_kwargs.setdefault("control_freq", CONTROL_FREQ)
         sim_kwargs.setdefault("sim_freq", max(200, int(sim_kwargs["control_freq"])))
         self.sim = SimDriver(**sim_kwargs)
-        connection = SimFranka(self.sim, reflex_force=reflex_force, grasp_force=grasp_force)
+        connection = SimFranka(self.sim, grasp_force=grasp_force)
         options = {"pose_estimator": self.sim.object_pose, **(franka or {})}
         super().__init__(connection=connection, **options)
 

@@ -43,6 +43,7 @@ from robot.drivers.base import (
 from robot.drivers.command_stream import CommandStream, smoothing_window
 from robot.drivers.franka_connection import (  # noqa: F401  (re-exported)
     EXTRA_HINT,
+    CollisionBehavior,
     FakeFranka,
     FrankaConnection,
     FrankaState,
@@ -72,6 +73,12 @@ CLOSED = 1e-3
 HELD_WIDTH = 2e-3
 #: A command within this of the pose the arm holds (rad, every joint) does not move it.
 STILL = 1e-6
+#: The arm's reflex force (N along each axis) the driver sets: well above the executor's
+#: guards (10 N descents, 30 N approaches), so that a guard stops its segment first.
+REFLEX_FORCE = 60.0
+#: A guard's threshold may be at most this share of the reflex force: a contact's force keeps
+#: rising while the arm brakes (libfranka's examples' 20 N reflex stopped 10 N descents).
+GUARD_SHARE = 2.0 / 3.0
 
 #: ``q (7,) -> TCP position (3,), pose (7,) or 4x4 transform`` in the workspace's frame.
 ForwardKinematics = Callable[[np.ndarray], np.ndarray]
@@ -121,6 +128,9 @@ class FrankaDriver(Driver):
         brake_fraction: Fraction of the acceleration limits a guarded stop brakes with.
         contact_allowance: The guarded descent's last this many metres (TCP distance to its
             planned end) are not collision-checked: it is planned to meet the support there.
+        reflex_force: The arm's reflex force along each axis (N), set by :meth:`start`
+            (libfranka's example torque and wrench thresholds scaled to it); a guarded
+            segment's threshold must stay under :data:`GUARD_SHARE` of it.
     """
 
     name = "franka"
@@ -146,6 +156,7 @@ class FrankaDriver(Driver):
         smoothing_window: int | None = None,
         brake_fraction: float = 0.9,
         contact_allowance: float = 0.015,
+        reflex_force: float = REFLEX_FORCE,
     ):
         if connection is None:
             import_pylibfranka()  # a clear error naming the extra before anything else
@@ -171,6 +182,7 @@ class FrankaDriver(Driver):
         self.window = int(smoothing_window or self._default_window(period))
         self.brake_fraction = float(brake_fraction)
         self.contact_allowance = float(contact_allowance)
+        self.collision_behavior = CollisionBehavior.scaled(reflex_force)
         self.scene: Any = None
         self._started = False
         self._fault: str | None = None
@@ -208,7 +220,7 @@ class FrankaDriver(Driver):
         return fk, callbacks, self._planner_checks
 
     def start(self, scene: Any, q_start: np.ndarray) -> None:
-        """Check that the arm is at ``q_start`` and clear any earlier fault.
+        """Check that the arm is at ``q_start``, clear any earlier fault and set the reflex.
 
         Raises:
             DriverError: The arm is elsewhere, or there is nothing to check commands with.
@@ -216,6 +228,7 @@ class FrankaDriver(Driver):
         self._checks()
         if self._fault is not None:
             self.connection.recover()
+        self.connection.set_collision_behavior(self.collision_behavior)
         q = np.asarray(q_start, dtype=float)
         measured = self.connection.read_state().q
         gap = float(np.abs(measured - q).max())
@@ -292,6 +305,7 @@ class FrankaDriver(Driver):
         """
         q_now = np.asarray(q_now, dtype=float)
         problems = check_segment(segment, self.limits, q_now, self.start_tolerance)
+        problems += self._guard_problems(segment)
         if problems:
             raise CommandCheckError(problems)
         traj = segment.trajectory
@@ -304,6 +318,17 @@ class FrankaDriver(Driver):
         self._check_commands(segment.name, commands, stream.history(commands, 0))
         self._check_space(segment, commands, q_now, commands[-1])
         return stream, commands
+
+    def _guard_problems(self, segment: Segment) -> list[str]:
+        """A guard the arm's reflex would pre-empt (see :data:`GUARD_SHARE`)."""
+        reflex = min(self.collision_behavior.force[:3])
+        if not segment.guarded or segment.force_threshold <= GUARD_SHARE * reflex:
+            return []
+        return [
+            f"{segment.name}: its guard stops at {segment.force_threshold:.1f} N, over"
+            f" {GUARD_SHARE:.2f} of the arm's {reflex:.1f} N reflex: the reflex would stop the"
+            " arm first (raise reflex_force, or lower the guard)"
+        ]
 
     def _check_commands(self, name: str, commands: np.ndarray, previous: np.ndarray) -> None:
         """Positions, velocities, accelerations and jerks, as the robot checks them."""
@@ -363,7 +388,8 @@ class FrankaDriver(Driver):
                     [f"{segment.name}: command {i}: the arm would be in collision"]
                 )
         if planned is not None:
-            hit = planned.first_hit(commands[index], segment, tcp, tcp_position(fk(end)))
+            ends = tcp_position(fk(end)), tcp_position(fk(start))
+            hit = planned.first_hit(commands[index], segment, tcp, *ends)
             if hit is not None:
                 held = f", holding {carried.name}" if carried is not None else ""
                 raise CommandCheckError(

@@ -19,6 +19,10 @@ from robot.drivers.base import DriverError, DriverUnavailable
 from robot.trajectory import GRIPPER_OPEN, PANDA_DOF
 
 EXTRA_HINT = "pip install 'simify[franka]' (or pip install pylibfranka)"
+#: libfranka's examples' collision thresholds (``setDefaultBehavior``): joint torques (Nm) and
+#: the Cartesian wrench (N along x, y, z; Nm about them) past which the arm stops in a reflex.
+EXAMPLE_TORQUE_THRESHOLDS = (20.0, 20.0, 18.0, 18.0, 16.0, 14.0, 12.0)
+EXAMPLE_FORCE_THRESHOLDS = (20.0, 20.0, 20.0, 25.0, 25.0, 25.0)
 
 
 def import_pylibfranka() -> Any:
@@ -54,6 +58,32 @@ class FrankaState:
         return np.asarray(self.q if self.q_d is None else self.q_d, dtype=float)
 
 
+@dataclass(frozen=True)
+class CollisionBehavior:
+    """The reflex thresholds set on the arm (libfranka's ``setCollisionBehavior``).
+
+    Past them the robot stops with ``cartesian_reflex`` (or ``joint_reflex``) and moves no
+    more until recovered, so they must lie above every guarded segment's own threshold: a
+    guarded descent is meant to stop itself, braking within the limits, not to be stopped.
+
+    Attributes:
+        torque: ``(7,)`` joint torque thresholds (Nm).
+        force: ``(6,)`` Cartesian thresholds: force along x, y, z (N), torque about them (Nm).
+    """
+
+    torque: tuple[float, ...]
+    force: tuple[float, ...]
+
+    @classmethod
+    def scaled(cls, force: float) -> CollisionBehavior:
+        """The example thresholds of libfranka, scaled to ``force`` (N) along each axis."""
+        factor = float(force) / EXAMPLE_FORCE_THRESHOLDS[0]
+        return cls(
+            tuple(factor * t for t in EXAMPLE_TORQUE_THRESHOLDS),
+            tuple(factor * f for f in EXAMPLE_FORCE_THRESHOLDS),
+        )
+
+
 class FrankaConnection(Protocol):
     """What the driver needs of an arm.
 
@@ -74,6 +104,9 @@ class FrankaConnection(Protocol):
 
     def move_gripper(self, width: float) -> float:
         """Move the gripper to an opening (m), grasping when closing; returns the opening."""
+
+    def set_collision_behavior(self, behavior: CollisionBehavior) -> None:
+        """Set the reflex thresholds (outside a motion), lower and upper alike."""
 
     def stop(self) -> None:
         """Stop any motion now; the arm holds where it is."""
@@ -154,6 +187,11 @@ class PylibfrankaConnection:
             self._gripper.move(float(width), self.gripper_speed)
         return float(self._gripper.read_once().width)
 
+    def set_collision_behavior(self, behavior: CollisionBehavior) -> None:
+        """See :class:`FrankaConnection` (lower thresholds, reported as contacts, the same)."""
+        torque, force = list(behavior.torque), list(behavior.force)
+        self._robot.set_collision_behavior(torque, torque, force, force)
+
     def stop(self) -> None:
         """See :class:`FrankaConnection`."""
         self._control = None
@@ -186,6 +224,7 @@ class FakeFranka:
         gripper_commands: Every gripper opening received.
         motions: How many motions were begun.
         stopped: Whether :meth:`stop` was called.
+        collision_behavior: The reflex thresholds last set, None before.
     """
 
     def __init__(
@@ -205,6 +244,7 @@ class FakeFranka:
         self.gripper_commands: list[float] = []
         self.motions = 0
         self.stopped = False
+        self.collision_behavior: CollisionBehavior | None = None
         self._active = False
 
     def read_state(self) -> FrankaState:
@@ -233,6 +273,12 @@ class FakeFranka:
         self.gripper_commands.append(float(width))
         self.width = float(width)
         return self.width
+
+    def set_collision_behavior(self, behavior: CollisionBehavior) -> None:
+        """See :class:`FrankaConnection`."""
+        if self._active:
+            raise RuntimeError("collision behavior set during a motion")
+        self.collision_behavior = behavior
 
     def stop(self) -> None:
         """See :class:`FrankaConnection`."""

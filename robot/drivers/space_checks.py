@@ -15,7 +15,10 @@ checked commands is inside the box at all of them.
 :class:`PlannerChecks` checks configurations in the planner's world (the scene's obstacles) and,
 while the hand carries an object, the object's convex parts too, as the planner did when it
 planned the transfer and the approach to the place (``robot.motion``); the planned descent is
-checked too, but for its last centimetres, where the hand is planned to meet the support.
+checked too, but for its last centimetres, where the hand is planned to meet the support, and
+so is the retreat, but for the fingers' contacts over their first :data:`FINGER_LENGTH`: they
+slide back out along their own length from around the object just released, which the look
+after the release adds to the planner's world.
 """
 
 from __future__ import annotations
@@ -40,6 +43,11 @@ TCP_OFFSET = 0.1034
 PANDA_REACH = tuple(c + HAND_EXTENT for c in CHAIN_TO_FLANGE)
 #: Segments whose commands are checked with the held object, as the planner planned them.
 CARRYING = ("transfer", "pre_place")
+#: How far the fingers reach past the palm (m; the Franka Hand's fingertips are 5.4 cm long, the
+#: TCP at their middle 4.6 cm past the palm, rounded up).
+FINGER_LENGTH = 0.05
+#: The finger links, whose contacts a retreat may start with.
+FINGER_LINKS = ("panda_leftfinger", "panda_rightfinger")
 
 
 def reach(held_radius: float = 0.0) -> np.ndarray:
@@ -139,7 +147,12 @@ class PlannerChecks:
         self.carried: Carried | None = None
 
     def first_hit(
-        self, qs: np.ndarray, segment: Segment, tcp: np.ndarray, end_tcp: np.ndarray
+        self,
+        qs: np.ndarray,
+        segment: Segment,
+        tcp: np.ndarray,
+        end_tcp: np.ndarray,
+        start_tcp: np.ndarray | None = None,
     ) -> tuple[int, list[str]] | None:
         """The first of ``qs`` that collides and its colliding pairs, None when all are free.
 
@@ -148,11 +161,16 @@ class PlannerChecks:
             segment: The segment they belong to.
             tcp: ``(N, 3)`` their TCP positions.
             end_tcp: ``(3,)`` the segment's planned end TCP position.
+            start_tcp: ``(3,)`` the TCP position before the segment (a retreat's fingers may
+                touch within :data:`FINGER_LENGTH` of it); None: no such allowance.
         """
+        tcp = np.asarray(tcp, dtype=float)
         skip = np.zeros(len(qs), dtype=bool)
         if segment.guarded and segment.name == "descent":
-            near = np.linalg.norm(np.asarray(tcp) - np.asarray(end_tcp), axis=1)
-            skip = near <= self.contact_allowance
+            skip = np.linalg.norm(tcp - np.asarray(end_tcp), axis=1) <= self.contact_allowance
+        fingers_free = np.zeros(len(qs), dtype=bool)
+        if segment.name == "retreat" and start_tcp is not None:
+            fingers_free = np.linalg.norm(tcp - np.asarray(start_tcp), axis=1) <= FINGER_LENGTH
         carried = self.carried if segment.name in CARRYING else None
         planner = self.planner
         if carried is not None:
@@ -162,12 +180,26 @@ class PlannerChecks:
                 if skip[i]:
                     continue
                 pairs = planner.collisions(q, attached=carried is not None)
+                if fingers_free[i]:
+                    pairs = [pair for pair in pairs if not _fingers_only(pair)]
                 if pairs:
                     return i, list(pairs)
         finally:
             if carried is not None:
                 planner.detach()
         return None
+
+
+def _fingers_only(pair: str) -> bool:
+    """Whether a colliding pair (``"a-b"``, either order) is a finger against something other
+    than the arm.
+    """
+    for finger in FINGER_LINKS:
+        if pair.startswith(finger + "-"):
+            return not pair[len(finger) + 1 :].startswith("panda_")
+        if pair.endswith("-" + finger):
+            return not pair[: -len(finger) - 1].startswith("panda_")
+    return False
 
 
 def find_carried(

@@ -6,8 +6,8 @@ import pytest
 from robot.drivers import make_driver
 from robot.drivers.base import PANDA_JERK_LIMITS, command_stream_problems, panda_limits, resample
 from robot.drivers.command_stream import CommandStream
-from robot.drivers.fake_franka import SimFranka
-from robot.drivers.franka import FakeFranka, FrankaDriver
+from robot.drivers.fake_franka import REFLEX_FORCE, SimFranka
+from robot.drivers.franka import CollisionBehavior, FakeFranka, FrankaDriver
 from robot.drivers.franka_monitor import (
     ACCELERATION_JUMP,
     POSITION,
@@ -113,6 +113,17 @@ REFUSALS = {
         Segment("lift", smooth(REST, REST + 0.8 * np.eye(7)[0], 2.0)),
         "leaves the workspace box",
     ),
+    # a guard at 45 N under the default 60 N reflex: the reflex would stop the arm first
+    "guard": lambda: (
+        {},
+        Segment(
+            "descent",
+            smooth(REST, REST + 0.05 * np.eye(7)[1], 1.0),
+            guarded=True,
+            force_threshold=45.0,
+        ),
+        "the reflex would stop the arm first",
+    ),
     "collision": lambda: (
         {"collision_check": lambda qs, s: qs[:, 0] > 0.4},
         Segment("lift", smooth(REST, REST + 0.5 * np.eye(7)[0], 2.0)),
@@ -135,6 +146,17 @@ def test_driver_refuses_each_limit_before_sending(kind):
         from robot.drivers.base import check_segment
 
         assert check_segment(segment) == []
+
+
+def test_start_sets_the_reflex_above_the_guards():
+    fake = FakeFranka(REST)
+    driver_for(fake, reflex_force=80.0)
+    behavior = fake.collision_behavior
+    assert behavior.force[:3] == (80.0, 80.0, 80.0)  # libfranka's examples' 20 N, x 4
+    assert np.allclose(behavior.torque, 4.0 * np.array([20, 20, 18, 18, 16, 14, 12]))
+    move = smooth(REST, REST + 0.05 * np.eye(7)[1], 1.0)
+    segment = Segment("descent", move, guarded=True, force_threshold=50.0)
+    assert driver_for(FakeFranka(REST), reflex_force=80.0).execute(segment).status == "reached"
 
 
 def test_the_smoothing_holds_the_jerk():
@@ -181,6 +203,32 @@ def test_a_still_arm_opens_its_hand_where_it_touches_but_does_not_move_into_cont
     moving = Segment("retreat", smooth(REST, REST + 0.05 * np.eye(7)[0], 0.5))
     result = driver_for(fake, collision_check=touching).execute(moving)
     assert result.status == "error" and "would be in collision" in result.reason
+
+
+def test_a_retreat_slides_its_fingers_out_of_what_they_held_but_hits_nothing_else():
+    """The look after a release puts the object between the fingers into the planner's world:
+    the retreat may start with finger contacts, not with the hand's.
+    """
+    from robot.motion import plan_retreat
+    from robot.planning import BoxObstacle, Obstacles, Planner
+
+    planner = Planner()
+    back = Segment("retreat", plan_retreat(planner, REST, 0.1, speed=0.5, dt=0.01))
+    x, y, z = planner.fk(REST)[:3]
+    # 3 cm tall around the TCP: between the fingers; 16 cm: up to the hand as well
+    for height, expected in ((0.03, "reached"), (0.16, "error")):
+        held = BoxObstacle("held", (0.12, 0.12, height), (x, y, z, 1.0, 0.0, 0.0, 0.0))
+        planner.set_obstacles(Obstacles([held]))
+        touching = planner.collisions(REST)
+        assert any("finger" in pair for pair in touching)
+        assert any("panda_hand" in pair for pair in touching) == (expected == "error")
+        fake = FakeFranka(REST)
+        driver = FrankaDriver(connection=fake)
+        driver.use_planner(planner)
+        driver.start(None, REST)
+        result = driver.execute(back)
+        assert result.status == expected, result.reason
+    assert "panda_hand-held" in result.reason and fake.commands == []
 
 
 def test_the_held_object_is_collision_checked_while_carried():
@@ -342,9 +390,23 @@ def test_fake_rejects_commands_outside_a_motion(fake):
     assert caught.value.exception == "InvalidOperationException"
 
 
-def test_fake_accepts_a_driver_stream_and_stops_with_a_reflex_in_contact(fake):
-    """Fingers closed, the hand lowered onto the box: past 20 N, ``cartesian_reflex``."""
+@pytest.mark.parametrize("reflex", [None, 40.0])
+def test_fake_accepts_a_driver_stream_and_stops_with_a_reflex_in_contact(fake, reflex):
+    """Fingers closed, the hand lowered onto the box: past the reflex force (libfranka's
+    examples' 20 N until set otherwise), ``cartesian_reflex``.
+    """
     fake.recover()
+    if reflex is not None:
+        fake.set_collision_behavior(CollisionBehavior.scaled(reflex))
+    try:
+        force = _press_until_the_reflex(fake)
+    finally:
+        fake.reflex_force = np.asarray(REFLEX_FORCE)
+    assert force > (reflex or 20.0)
+
+
+def _press_until_the_reflex(fake) -> float:
+    """The largest force along an axis when the reflex stopped a press on the box."""
     fake.idle(0.1)
     assert fake.gripper.move(0.08, 0.1)
     assert not fake.gripper.grasp(0.05, 0.1, 20.0)  # nothing 5 cm wide between the fingers
@@ -355,14 +417,16 @@ def test_fake_accepts_a_driver_stream_and_stops_with_a_reflex_in_contact(fake):
     low[[1, 3, 5]] = BELOW_TABLE[[1, 3, 5]]  # the TCP 20 cm straight down, through the box
     stream = CommandStream.plan(smooth(q0, low, 4.0), q0, DT, 5)
     fake.begin_motion()
+    with pytest.raises(FrankaError, match="setCollisionBehavior during a motion"):
+        fake.set_collision_behavior(CollisionBehavior.scaled(80.0))
     accepted = len(fake.commands)
     with pytest.raises(FrankaError) as caught:
         for i, q in enumerate(stream.commands):
             fake.send_joint_positions(q, finished=i == len(stream.commands) - 1)
     assert caught.value.errors == (REFLEX,), str(caught.value)
     assert len(fake.commands) - accepted > 500  # the stream itself was fine until the contact
-    assert np.abs(fake.read_state().external_force).max() > 20.0
     assert np.allclose(fake.read_state().q_d, fake.read_state().q)
+    return float(np.abs(fake.read_state().external_force).max())
 
 
 # ---------------------------------------------------------------------------- the executor
