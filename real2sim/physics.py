@@ -26,6 +26,7 @@ import numpy as np
 import trimesh
 
 from real2sim.frames import Real2SimError
+from simify_scene.convex import gpu_compatible_parts
 from simify_scene.meshes import MIN_EXTENT_M
 
 log = logging.getLogger(__name__)
@@ -301,7 +302,9 @@ def collision_parts(
     seed: int = 0,
     method: str = "coacd",
 ) -> CollisionParts:
-    """Convex collision parts by CoACD, falling back to the convex hull.
+    """Convex collision parts by CoACD, falling back to the convex hull, each reduced to hulls
+    PhysX cooks unchanged on the CPU and the GPU (:func:`simify_scene.convex.gpu_compatible_parts`:
+    a long round part may become a few pieces).
 
     Args:
         mesh: The object's mesh.
@@ -318,6 +321,15 @@ def collision_parts(
         Real2SimError: The mesh cannot be simulated (see :func:`check_mesh`).
     """
     check_mesh(mesh, name)
+    found = _decomposed(mesh, name, threshold, max_parts, seed, method)
+    pieces = [piece for part in found.parts for piece in gpu_compatible_parts(part)]
+    return CollisionParts(pieces, found.method, found.note)
+
+
+def _decomposed(
+    mesh: trimesh.Trimesh, name: str, threshold: float, max_parts: int, seed: int, method: str
+) -> CollisionParts:
+    """The parts of :func:`collision_parts` before they are made GPU-compatible."""
     if method == "convex_hull":
         return CollisionParts([mesh.convex_hull], "convex_hull")
     try:

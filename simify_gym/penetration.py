@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
+from simify_scene.convex import rejoined
 from simify_scene.geometry import quat_to_matrix, transform_points
 from simify_scene.scene_format import ObjectSpec, SceneSpec
 
@@ -41,10 +42,11 @@ DIRECTIONS = _directions()
 
 
 def _planes(obj: ObjectSpec, pose: np.ndarray | None = None) -> np.ndarray:
-    """Bounding planes ``[n, b]`` (``n . x + b <= 0`` inside) of each convex part, ``(K, F, 4)``."""
+    """Bounding planes ``[n, b]`` (``n . x + b <= 0`` inside) of each convex part, ``(K, F, 4)``;
+    the pieces a cut made for PhysX are joined again (:func:`simify_scene.convex.rejoined`).
+    """
     out = []
-    for part in obj.convex_parts:
-        vertices = np.asarray(part.vertices, dtype=np.float64)
+    for vertices in rejoined(list(obj.convex_parts)):
         if pose is not None:
             vertices = transform_points(pose, vertices)
         offsets = (vertices @ DIRECTIONS.T).max(axis=0)
@@ -113,8 +115,9 @@ class PenetrationCheck:
         bodies = [*scene.dynamic, *scene.by_role("static")]
         self.num_dynamic = len(scene.dynamic)
         self.points = _pad_points([_samples(o, samples) for o in bodies]).astype(np.float32)
-        self.planes = _pad_planes([_planes(o) for o in bodies]).astype(np.float32)
-        self.part_counts = [len(o.convex_parts) for o in bodies]
+        planes = [_planes(o) for o in bodies]
+        self.planes = _pad_planes(planes).astype(np.float32)
+        self.part_counts = [len(p) for p in planes]
         self.radius = np.linalg.norm(self.points, axis=-1).max(axis=-1)
         self.static_poses = np.array(
             [o.initial_pose.as_array() for o in bodies[self.num_dynamic :]]

@@ -5,7 +5,10 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
-from simify_gym.builtin.layouts import BUILTIN_SCENES, TABLE, BuiltinScene
+import trimesh
+
+from simify_gym.builtin.layouts import BUILTIN_SCENES, TABLE, BuiltinObject, BuiltinScene
+from simify_scene.convex import gpu_compatible_parts
 from simify_scene.scene_format import FORMAT
 from simify_scene.scene_writer import write_scene_dir
 
@@ -39,9 +42,10 @@ def write_scene(scene: BuiltinScene, out_dir: Path) -> Path:
             },
         }
         meshes[entry["visual_mesh"]] = obj.mesh
-        if obj.parts is not None:
+        collision = collision_parts(obj)
+        if collision is not None:
             entry["collision_mesh"] = f"{obj.name}.collision.obj"
-            parts[entry["collision_mesh"]] = obj.parts(obj.mesh)
+            parts[entry["collision_mesh"]] = collision
         if obj.mass is not None:
             entry["mass"] = obj.mass
         if obj.center_of_mass is not None:
@@ -60,11 +64,24 @@ def write_scene(scene: BuiltinScene, out_dir: Path) -> Path:
             "input": None,
             "backends": {
                 "meshes": "procedural (trimesh)",
-                "collision": "coacd (seed 0); exact sectors for annuli",
+                "collision": "coacd (seed 0); exact sectors for annuli; each part reduced"
+                " to what PhysX cooks unchanged on the CPU and the GPU (simify_scene.convex)",
             },
         },
     }
     return write_scene_dir(out_dir, data, meshes, parts)
+
+
+def collision_parts(obj: BuiltinObject) -> list[trimesh.Trimesh] | None:
+    """The object's convex parts as PhysX cooks them unchanged (:mod:`simify_scene.convex`);
+    None where the visual mesh's own hull is such a part (no collision mesh is written).
+    """
+    if obj.parts is None:
+        hull = obj.mesh.convex_hull
+        pieces = gpu_compatible_parts(hull)
+        unchanged = len(pieces) == 1 and len(pieces[0].vertices) == len(hull.vertices)
+        return None if unchanged else pieces
+    return [piece for part in obj.parts(obj.mesh) for piece in gpu_compatible_parts(part)]
 
 
 def generate_all(root: Path) -> list[Path]:

@@ -227,6 +227,37 @@ def test_coacd_parts_cover_a_non_convex_block():
     assert hull_iou < 0.8  # the hull alone would fill the L's corner
 
 
+def test_a_scanned_bottles_parts_are_cooked_by_physx_as_written(tmp_path):
+    """The YCB mustard bottle's scan as one hull (CoACD's parts of it have up to 2444 vertices
+    and take 20-40 s): over PhysX's GPU limit of 64 vertices, and reshaped by PhysX's cooking
+    even on the CPU. Written, each part is cooked by SAPIEN with the same vertices and volume.
+    """
+    import sapien.physx as sapien_physx
+
+    from real2sim import ycb_scenes
+    from simify_scene.convex import gpu_problems
+
+    mesh = ycb_scenes.load_object("006_mustard_bottle")
+    assert len(mesh.convex_hull.vertices) > 64
+    parts = collision_parts(mesh, "mustard", method="convex_hull").parts
+    assert all(gpu_problems(p) == [] for p in parts)
+    assert sum(p.volume for p in parts) == pytest.approx(mesh.convex_hull.volume, rel=0.08)
+    path = tmp_path / "mustard.collision.obj"
+    group = trimesh.Scene()  # as simify_scene.scene_writer writes a collision mesh
+    for i, part in enumerate(parts):
+        group.add_geometry(part, geom_name=f"part_{i}")
+    group.export(path)
+    material = sapien_physx.PhysxMaterial(0.5, 0.5, 0.0)
+    shapes = sapien_physx.PhysxCollisionShapeConvexMesh.load_multiple(
+        filename=str(path), scale=[1.0, 1.0, 1.0], material=material
+    )
+    assert len(shapes) == len(parts)
+    for part, shape in zip(parts, shapes):
+        cooked = trimesh.Trimesh(shape.get_vertices(), shape.get_triangles()).convex_hull
+        assert len(cooked.vertices) == len(part.vertices)
+        assert cooked.volume == pytest.approx(part.volume, rel=1e-3)
+
+
 def test_coacd_failure_falls_back_to_the_hull(monkeypatch):
     def broken(*args, **kwargs):
         raise RuntimeError("boom")

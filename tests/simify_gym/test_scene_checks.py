@@ -106,6 +106,31 @@ def test_env_build_fails_when_physx_drops_a_part(dominoes):
     assert "2 convex part(s)" in msg and "cooked 1" in msg
 
 
+@pytest.mark.parametrize("name", ["stacking", "cantilever", "dominoes"])
+def test_shipped_parts_are_gpu_compatible_and_cooked_as_written(name):
+    """Every collision part is within PhysX's GPU limits (so the GPU's cooking keeps it as the
+    CPU's does) and SAPIEN's cooking keeps its vertices and volume: the simulation, the GPU's
+    and the project's own reading of the parts see one shape.
+    """
+    import trimesh
+
+    from simify_scene.convex import gpu_problems
+
+    material = physx.PhysxMaterial(0.5, 0.5, 0.0)
+    for obj in load_scene(builtin_scene_dir(name)).objects:
+        source = obj.collision_mesh or obj.visual_mesh
+        shapes = physx.PhysxCollisionShapeConvexMesh.load_multiple(
+            filename=str(source), scale=[1.0, 1.0, 1.0], material=material
+        )
+        assert len(shapes) == len(obj.convex_parts), obj.name
+        for part, shape in zip(obj.convex_parts, shapes):
+            hull = part.convex_hull
+            assert gpu_problems(hull) == [], obj.name
+            cooked = trimesh.Trimesh(shape.get_vertices(), shape.get_triangles()).convex_hull
+            assert len(cooked.vertices) == len(hull.vertices), obj.name
+            assert cooked.volume == pytest.approx(hull.volume, rel=1e-3), obj.name
+
+
 def test_builtin_scenes_regenerate_identically(tmp_path):
     """The shipped scenes are what ``python -m simify_gym.builtin`` writes (deterministic)."""
     from simify_gym.builtin import generate_all
