@@ -29,6 +29,9 @@ BASE_RADIUS = 0.2
 EDGE_RESOLUTION = 0.01
 #: Links that hold an attached object: never checked against it.
 HELD_BY = ("panda_hand", "panda_leftfinger", "panda_rightfinger")
+#: The name and extents (m) of the slab over the cell (:meth:`CollisionWorld.set_ceiling`).
+CEILING = "workspace_ceiling"
+CEILING_SIZE = (6.0, 6.0, 1.0)
 
 
 class CollisionWorld:
@@ -56,6 +59,7 @@ class CollisionWorld:
         self.ee = mp.move_group_link_id
         self.gripper_width = GRIPPER_OPEN
         self._boxes: dict = {}  # name -> fcl object, base frame
+        self._ceiling = False
         self._cloud: tuple[np.ndarray, float] | None = None  # points (base frame), resolution
         self._cloud_object = None  # its OcTree, built when a held object is first checked
         self._attached = False
@@ -102,6 +106,23 @@ class CollisionWorld:
         self._cloud_object = None
         if self._cloud is not None:
             self._world.update_point_cloud(cloud, res)
+
+    def set_ceiling(self, height: float | None) -> None:
+        """A slab no link may reach, over the whole cell from ``height`` (world z, m) up; it
+        stays through :meth:`set_obstacles`. None removes it.
+        """
+        from mplib.pymp.collision_detection import fcl
+
+        if self._ceiling:
+            self._world.remove_normal_object(CEILING)
+            self._ceiling = False
+        if height is None:
+            return
+        centre = np.array([0.0, 0.0, float(height) + CEILING_SIZE[2] / 2, 1.0, 0.0, 0.0, 0.0])
+        p = matrix_to_pose(self.base_inverse @ pose_to_matrix(centre))
+        slab = fcl.CollisionObject(fcl.Box(*CEILING_SIZE), p[:3], p[3:])
+        self._world.set_normal_object(CEILING, slab)
+        self._ceiling = True
 
     def _add_box(self, box, res: float, reach: float) -> np.ndarray:
         """Add one box obstacle to the world; its surface points within ``reach``, base frame."""

@@ -150,6 +150,10 @@ class Planner:
         """Replace the world's obstacles (see :meth:`CollisionWorld.set_obstacles`)."""
         self.world.set_obstacles(obstacles, reach=reach)
 
+    def set_ceiling(self, height: float | None) -> None:
+        """Keep every link under ``height`` (world z, m); see :meth:`CollisionWorld.set_ceiling`."""
+        self.world.set_ceiling(height)
+
     def attach(self, parts, pose_in_ee, q=None) -> None:
         """Attach a held object, as its convex parts, to the end-effector link.
 

@@ -166,8 +166,10 @@ class FrankaDriver(Driver):
         self.connection = connection
         self.fk = fk
         self.collision_check = collision_check
-        self.planner = planner
         self.workspace = tuple(np.asarray(c, dtype=float) for c in workspace)
+        self.planner = None
+        if planner is not None:
+            self.use_planner(planner)
         self.pose_estimator = pose_estimator
         acc = np.asarray(acceleration_limits, dtype=float).reshape(PANDA_DOF)
         self.limits = replace(limits or panda_limits(), acceleration=acc)
@@ -197,10 +199,13 @@ class FrankaDriver(Driver):
 
         Args:
             planner: A :class:`robot.planning.Planner`: its ``fk`` serves the workspace check
-                when no ``fk`` was given, its ``collisions`` the collision check.
+                when no ``fk`` was given, its ``collisions`` the collision check. It gets a
+                ceiling at the workspace's top, so that no link is planned above it.
         """
         self.planner = planner
         self._planner_checks = None
+        # what is planned stays under the workspace's top, which the TCP may not pass
+        planner.set_ceiling(float(self.workspace[1][2]))
 
     def _checks(self) -> tuple[ForwardKinematics, list[CollisionCheck], PlannerChecks | None]:
         """The forward kinematics, the collision callbacks and the planner's checks."""

@@ -18,7 +18,8 @@ planned the transfer and the approach to the place (``robot.motion``); the plann
 checked too, but for its last centimetres, where the hand is planned to meet the support, and
 so is the retreat, but for the fingers' contacts over their first :data:`FINGER_LENGTH`: they
 slide back out along their own length from around the object just released, which the look
-after the release adds to the planner's world.
+after the release adds to the planner's world. The approach to a grasp likewise may end with the
+fingers touching over their last :data:`FINGER_LENGTH`, where they slide in around the object.
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ CARRYING = ("transfer", "pre_place")
 #: How far the fingers reach past the palm (m; the Franka Hand's fingertips are 5.4 cm long, the
 #: TCP at their middle 4.6 cm past the palm, rounded up).
 FINGER_LENGTH = 0.05
-#: The finger links, whose contacts a retreat may start with.
+#: The finger links, whose contacts a retreat may start with and an approach end with.
 FINGER_LINKS = ("panda_leftfinger", "panda_rightfinger")
 
 
@@ -162,15 +163,17 @@ class PlannerChecks:
             tcp: ``(N, 3)`` their TCP positions.
             end_tcp: ``(3,)`` the segment's planned end TCP position.
             start_tcp: ``(3,)`` the TCP position before the segment (a retreat's fingers may
-                touch within :data:`FINGER_LENGTH` of it); None: no such allowance.
+                touch within :data:`FINGER_LENGTH` of it, an approach's within that of
+                ``end_tcp``); None: no such allowance.
         """
         tcp = np.asarray(tcp, dtype=float)
         skip = np.zeros(len(qs), dtype=bool)
         if segment.guarded and segment.name == "descent":
             skip = np.linalg.norm(tcp - np.asarray(end_tcp), axis=1) <= self.contact_allowance
         fingers_free = np.zeros(len(qs), dtype=bool)
-        if segment.name == "retreat" and start_tcp is not None:
-            fingers_free = np.linalg.norm(tcp - np.asarray(start_tcp), axis=1) <= FINGER_LENGTH
+        if segment.name in ("retreat", "approach") and start_tcp is not None:
+            anchor = start_tcp if segment.name == "retreat" else end_tcp
+            fingers_free = np.linalg.norm(tcp - np.asarray(anchor), axis=1) <= FINGER_LENGTH
         carried = self.carried if segment.name in CARRYING else None
         planner = self.planner
         if carried is not None:

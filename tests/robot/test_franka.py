@@ -205,15 +205,18 @@ def test_a_still_arm_opens_its_hand_where_it_touches_but_does_not_move_into_cont
     assert result.status == "error" and "would be in collision" in result.reason
 
 
-def test_a_retreat_slides_its_fingers_out_of_what_they_held_but_hits_nothing_else():
+def test_a_retreat_and_an_approach_may_touch_with_their_fingers_but_not_with_the_hand():
     """The look after a release puts the object between the fingers into the planner's world:
-    the retreat may start with finger contacts, not with the hand's.
+    the retreat may start with finger contacts, and an approach end with them, not the hand's.
     """
     from robot.motion import plan_retreat
     from robot.planning import BoxObstacle, Obstacles, Planner
 
     planner = Planner()
-    back = Segment("retreat", plan_retreat(planner, REST, 0.1, speed=0.5, dt=0.01))
+    out = plan_retreat(planner, REST, 0.1, speed=0.5, dt=0.01)
+    back = Segment("retreat", out)
+    # the same line the other way: an approach that ends with the fingers around the box
+    into = TimedTrajectory(out.times, out.qpos[::-1], -out.qvel[::-1], out.qacc[::-1])
     x, y, z = planner.fk(REST)[:3]
     # 3 cm tall around the TCP: between the fingers; 16 cm: up to the hand as well
     for height, expected in ((0.03, "reached"), (0.16, "error")):
@@ -222,13 +225,34 @@ def test_a_retreat_slides_its_fingers_out_of_what_they_held_but_hits_nothing_els
         touching = planner.collisions(REST)
         assert any("finger" in pair for pair in touching)
         assert any("panda_hand" in pair for pair in touching) == (expected == "error")
-        fake = FakeFranka(REST)
-        driver = FrankaDriver(connection=fake)
-        driver.use_planner(planner)
-        driver.start(None, REST)
-        result = driver.execute(back)
-        assert result.status == expected, result.reason
-    assert "panda_hand-held" in result.reason and fake.commands == []
+        for segment, start in ((back, REST), (Segment("approach", into), into.qpos[0])):
+            fake = FakeFranka(start)
+            driver = FrankaDriver(connection=fake)
+            driver.use_planner(planner)
+            driver.start(None, start)
+            result = driver.execute(segment)
+            assert result.status == expected, (segment.name, result.reason)
+            assert expected == "reached" or fake.commands == []
+            if expected == "error" and segment.name == "retreat":
+                assert "panda_hand-held" in result.reason  # refused for its hand
+    # the retreat is refused for its hand; the approach for its fingers meeting the tall box
+    # 9 cm above the end, out of their allowance
+    assert "command 70" in result.reason and "panda_leftfinger-held" in result.reason
+
+
+def test_the_planner_keeps_every_link_under_the_workspace_top():
+    """A transfer planned up to 0.895 m was refused at the 0.9 m top (Cantilever and Dominoes
+    rehearsals): with the Franka driver the planner plans under it.
+    """
+    from robot.planning import Planner
+
+    planner = Planner()
+    upright = np.array([0.0, 0.0, 0.0, -0.0698, 0.0, 3.0, 0.0])  # the arm straight up
+    assert planner.fk(upright)[2] > 0.9 and planner.collisions(upright) == []
+    FrankaDriver(connection=FakeFranka(REST), planner=planner)
+    assert "workspace_ceiling" in " ".join(planner.collisions(upright))
+    assert planner.collisions(REST) == []
+    assert not isinstance(planner.plan_to_qpos(REST, upright), np.ndarray)
 
 
 def test_the_held_object_is_collision_checked_while_carried():
