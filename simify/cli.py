@@ -5,8 +5,9 @@ Sub-commands: ``optimize ENV_ID`` (search an arrangement, write a plan and pictu
 ``check-scene DIR`` (validate a scene directory and build it once), ``random ENV_ID``
 (score random arrangements: the paper's MeshGen-Rand baseline), ``real2sim INPUT --out DIR``
 (an RGB-D capture to a scene directory), ``execute PLAN`` (carry a plan out with the Panda),
-``run CAPTURE --out DIR`` (all of them, one after the other) and ``calibrate board|table|hand-eye``
-(the camera's pose in the world from an ArUco/ChArUco board: ``camera_pose.json``).
+``run CAPTURE --out DIR`` (all of them, one after the other), ``calibrate board|table|hand-eye``
+(the camera's pose in the world from an ArUco/ChArUco board: ``camera_pose.json``) and
+``view DIR`` (any of their output folders in a 3D viewer in the browser).
 """
 
 from __future__ import annotations
@@ -15,10 +16,10 @@ import argparse
 import sys
 
 from simify import commands
-from simify.commands import calibrate, evaluate, execute, optimize, real2sim, run, scenes
+from simify.commands import calibrate, evaluate, execute, optimize, real2sim, run, scenes, view
 
 #: The modules that add sub-commands, in the order ``simify --help`` lists them.
-COMMAND_MODULES = (scenes, optimize, evaluate, real2sim, execute, run, calibrate)
+COMMAND_MODULES = (scenes, optimize, evaluate, real2sim, execute, run, calibrate, view)
 
 
 def build_parser() -> argparse.ArgumentParser:
