@@ -33,7 +33,7 @@ import numpy as np
 
 from robot.camera_sources import Camera, CameraError, RenderedCamera, driver_world
 from robot.cameras import default_camera_pose
-from robot.drivers.base import Driver
+from robot.drivers.base import Driver, SegmentResult
 from robot.execute_config import PERCEPTIONS, ExecuteConfig  # noqa: F401  (re-exported)
 from robot.execution_report import (  # noqa: F401  (ObjectOutcome, ExecutionReport re-exported)
     ExecutionReport,
@@ -181,6 +181,8 @@ class Executor:
         self.oracle = camera is None if oracle is None else bool(oracle)
         self.perception = self.config.perception
         self._drop = 0.0  # m a dropped object may rest below its release pose (set per plan)
+        #: Every segment handed to the driver, with its result, in order (the motion record).
+        self.sent: list[tuple[Segment, SegmentResult]] = []
         self._held: tuple[np.ndarray, np.ndarray] | None = None  # see _execute
         #: Where the executor perceives an object's pose (to plan from): the driver's pose,
         #: with the configured pose-estimate noise, or registered depth frames (the camera's,
@@ -310,6 +312,12 @@ class Executor:
             outcome.looks = looks_of(self.perceive, name, first)
         return outcome, motion, q
 
+    def _send(self, segment: Segment) -> SegmentResult:
+        """Run one segment on the driver and keep it, with its result, in :attr:`sent`."""
+        result = self.driver.execute(segment)
+        self.sent.append((segment, result))
+        return result
+
     def _attempt(self, planner: Planner, name: str, goals: dict, q: np.ndarray, failed: list):
         t0 = time.perf_counter()
         try:
@@ -357,7 +365,7 @@ class Executor:
                 return failed("placement", segment)
             if segment is None:
                 continue
-            result = self.driver.execute(segment)
+            result = self._send(segment)
             results.append(result)
             q = np.asarray(result.qpos, dtype=float)
             if segment.name == "approach" and (result.status == "stopped" or not result.ok):
@@ -392,7 +400,7 @@ class Executor:
                     return failed("grasp", f"no look after the lift: {exc}")
                 if lifted < 0.05:
                     reason = f"object not in the hand after the lift (rose {lifted * 100:.1f} cm)"
-                    opened = self.driver.execute(Segment("release", None, gripper=GRIPPER_OPEN))
+                    opened = self._send(Segment("release", None, gripper=GRIPPER_OPEN))
                     results.append(opened)
                     outcome, q = failed("grasp", reason)
                     outcome.retry = opened.ok  # the hand is open above the table again
@@ -500,7 +508,7 @@ class Executor:
         if not isinstance(back, TimedTrajectory):
             reason += f"; no way back out: {back}"
             return self._failed(name, "grasp", reason, counts, planning, results), q
-        backed = self.driver.execute(Segment("retreat", back))
+        backed = self._send(Segment("retreat", back))
         results.append(backed)
         outcome = self._failed(name, "grasp", reason, counts, planning, results)
         outcome.retry = backed.ok

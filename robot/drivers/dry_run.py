@@ -77,14 +77,7 @@ class DryRunDriver(Driver):
             scene = load_scene(scene)
         self.scene = scene
         self._q = q
-        self._doc = {
-            "format": FORMAT,
-            "scene": None
-            if scene is None
-            else {"name": scene.name, "path": str(scene.root), "sha256": scene.sha256},
-            "q_start": q.tolist(),
-            "segments": [],
-        }
+        self._doc = trajectories_doc(scene, q, [])
         self._write()
 
     def execute(self, segment: Segment) -> SegmentResult:
@@ -117,6 +110,42 @@ class DryRunDriver(Driver):
 
     def _write(self) -> None:
         atomic_write_text(self.path, json.dumps(self._doc, indent=1) + "\n")
+
+
+def trajectories_doc(
+    scene: SceneSpec | None, q_start: np.ndarray, segments: list[Segment]
+) -> dict[str, Any]:
+    """A ``simify-trajectories/1`` document: the scene, the start joints and the segments."""
+    return {
+        "format": FORMAT,
+        "scene": None
+        if scene is None
+        else {"name": scene.name, "path": str(scene.root), "sha256": scene.sha256},
+        "q_start": np.asarray(q_start, dtype=float).tolist(),
+        "segments": [segment_to_dict(s) for s in segments],
+    }
+
+
+def as_ran(segment: Segment, result: SegmentResult) -> Segment | None:
+    """The part of a segment the arm ran: cut where a guard stopped it or an error ended it
+    (its samples up to the result's time, then the measured end at rest); None where nothing
+    was sent.
+    """
+    traj = segment.trajectory
+    if result.status == "reached" or traj is None:
+        return segment if result.status != "error" or result.time > 0 else None
+    if result.time <= 0:
+        return None
+    keep = traj.times < result.time
+    end = np.asarray(result.qpos, dtype=float)[None]
+    zero = np.zeros_like(end)
+    cut = TimedTrajectory(
+        np.r_[traj.times[keep], result.time],
+        np.concatenate([traj.qpos[keep], end]),
+        np.concatenate([traj.qvel[keep], zero]),
+        np.concatenate([traj.qacc[keep], zero]),
+    )
+    return Segment(segment.name, cut, segment.gripper, segment.guarded, segment.force_threshold)
 
 
 def segment_to_dict(segment: Segment) -> dict[str, Any]:

@@ -180,7 +180,20 @@ def cmd_execute(args) -> int:
     finally:
         if camera is not None:
             camera.close()
+    if executor.driver.name != "dry-run":  # a dry run writes its own, as it goes
+        _write_motion(out / "trajectories.json", scene, executor.sent)
     return _write_report(args, out, plan, scene, executor.driver, report)
+
+
+def _write_motion(path: Path, scene, sent: list) -> None:
+    """``trajectories.json``: every segment as far as the arm ran it (``simify view`` plays it)."""
+    from robot.drivers.dry_run import as_ran, trajectories_doc
+    from robot.pick_planning import READY
+    from simify_scene.files import atomic_write_text
+
+    segments = [cut for cut in (as_ran(seg, result) for seg, result in sent) if cut is not None]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, json.dumps(trajectories_doc(scene, READY, segments)) + "\n")
 
 
 def _executor(args, out: Path):

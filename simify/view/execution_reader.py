@@ -3,8 +3,9 @@
 ``execution.json`` gives the base pose, per object the stage it reached, its goal, where it was
 when the hand let go and its looks (points, fitness, RMSE: their poses are not written), and per
 segment the arm's joints at the segment's end and the segment's duration: the arm's keyframes.
-A dry run's ``trajectories.json`` adds the whole timed joint trajectory; a simulated run's
-``pictures/`` the rendered key instants. The objects' poses over time are not written.
+``trajectories.json`` (written by every execution, as far as the arm ran) adds the whole timed
+joint trajectory; a simulated run's ``pictures/`` the rendered key instants. The objects' poses
+over time are not written.
 """
 
 from __future__ import annotations
@@ -63,7 +64,7 @@ class Outcome:
 
 @dataclass(frozen=True)
 class Trajectory:
-    """A dry run's timed joint trajectory: ``times (T,)``, ``qpos (T, 7)``, ``gripper (T,)``."""
+    """The execution's timed joint trajectory: ``times (T,)``, ``qpos (T, 7)``, ``gripper (T,)``."""
 
     times: np.ndarray
     qpos: np.ndarray
@@ -160,7 +161,7 @@ def _keyframes(rows: list[dict[str, Any]]) -> list[Keyframe]:
 
 
 def _trajectory(path: Path) -> Trajectory | None:
-    """A dry run's trajectories, one after the other on one clock; None without the file."""
+    """The trajectories as they ran, one after the other on one clock; None without the file."""
     data = read_json(path, required=False)
     if data is None:
         return None

@@ -1,7 +1,8 @@
 """An execution's motion, as far as its folder records it: the arm's poses and the objects'.
 
-The arm's joints come from a dry run's timed trajectory where the folder has one, else from
-``execution.json``'s keyframes (the joints at the end of every segment). The objects' poses are
+The arm's joints come from the timed trajectory where the folder has one
+(``trajectories.json``), else from ``execution.json``'s keyframes (the joints at the end of
+every segment). The objects' poses are
 not written by the executor; they are derived here: where the scene puts them until their
 grasp, carried rigidly by the hand from the grasp to the release, then at their goal moved by
 the release offset the report measured (the goal itself where it has none).

@@ -87,7 +87,7 @@ def execution_summary(view: ExecutionView, motion: Motion | None) -> str:
     if motion is None:
         lines.append("\n_The folder records no joint positions: the arm is not shown._")
     elif motion.dense:
-        lines.append("\n_The arm follows the dry run's timed trajectory (trajectories.json)._")
+        lines.append("\n_The arm follows its timed trajectory as it ran (trajectories.json)._")
     else:
         lines.append(
             "\n_The arm is shown at the end of each segment (execution.json records the joints"

@@ -206,6 +206,33 @@ def test_cli_execute_in_sim_writes_pictures(tmp_path, capsys):
     grid = Image.open(run / "pictures" / "execution.png")
     assert grid.size == (4 * 480, 2 * 360)  # 7 tiles, 4 a row
     assert Image.open(run / "pictures" / "execution.gif").n_frames > 5
+    # the motion as it ran, for simify view: every segment sent, on one clock with the report
+    from robot.drivers.dry_run import load_trajectories
+
+    q_start, segments = load_trajectories(run / "trajectories.json")
+    ran = [s for o in report["objects"] for s in o["segments"] if s["time"] > 0]
+    moving = [s for s in segments if s.trajectory is not None]
+    assert [s.name for s in moving] == [s["segment"] for s in ran if s["segment"] in
+                                        {m.name for m in moving}]  # fmt: skip
+    assert np.allclose(moving[0].trajectory.qpos[0], q_start, atol=1e-3)
+    assert np.allclose(moving[-1].trajectory.qpos[-1], ran[-1]["qpos"], atol=0.02)
+
+
+def test_a_stopped_segment_is_recorded_as_far_as_it_ran():
+    from robot.drivers.base import SegmentResult
+    from robot.drivers.dry_run import as_ran
+    from robot.trajectory import Segment, TimedTrajectory
+
+    times = np.linspace(0.0, 2.0, 21)
+    qpos = np.outer(times, np.ones(7)) * 0.1
+    traj = TimedTrajectory(times, qpos, np.full((21, 7), 0.1), np.zeros((21, 7)))
+    segment = Segment("descent", traj, guarded=True)
+    stopped = SegmentResult("descent", "stopped", qpos[7] + 0.001, time=0.75)
+    cut = as_ran(segment, stopped)
+    assert cut.trajectory.times[-1] == 0.75 and len(cut.trajectory.times) == 9  # 0 .. 0.7, 0.75
+    assert np.allclose(cut.trajectory.qpos[-1], stopped.qpos) and not cut.trajectory.qvel[-1].any()
+    assert as_ran(segment, SegmentResult("descent", "error", qpos[0], time=0.0)) is None
+    assert as_ran(segment, SegmentResult("descent", "reached", qpos[-1], time=2.0)) is segment
 
 
 def test_cli_refuses_a_plan_of_another_scene(tmp_path, capsys):

@@ -332,7 +332,7 @@ def test_a_corrupt_plan_or_report_is_named(job, tmp_path, capsys):
     assert "execution.json: " in capsys.readouterr().err
 
 
-def test_a_dry_run_shows_its_whole_trajectory(job, tmp_path):
+def test_a_recorded_trajectory_is_shown_whole(job, tmp_path):
     folder = tmp_path / "dry"
     data = write_execution(folder, {"a": [0, 0, 0.05, 1, 0, 0, 0]}, dry_run=True)
     times = np.linspace(0.0, 1.0, 101).tolist()
@@ -344,7 +344,7 @@ def test_a_dry_run_shows_its_whole_trajectory(job, tmp_path):
     got = record(folder, tmp_path)
     # 20 samples a second of the 100 Hz trajectory are shown: every 5th of its 101, the last too
     assert len(timed(got["/execution/world/arm/panda_link1"], "Transform3D:translation")) == 21
-    assert "dry run's timed trajectory" in got["/execution/summary"]["TextDocument:text"][0][0]
+    assert "timed trajectory as it ran" in got["/execution/summary"]["TextDocument:text"][0][0]
     assert data["objects"][0]["name"] == "a"
 
 
