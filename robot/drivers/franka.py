@@ -131,6 +131,10 @@ class FrankaDriver(Driver):
         reflex_force: The arm's reflex force along each axis (N), set by :meth:`start`
             (libfranka's example torque and wrench thresholds scaled to it); a guarded
             segment's threshold must stay under :data:`GUARD_SHARE` of it.
+        ceiling: A height (world z, m) no link may be planned above (a cell's roof, a camera
+            mount); it binds every link, so it is not the workspace box's top, which binds the
+            TCP only (a ceiling there kept a lying can's high release out of reach in 8 of 10
+            Dominoes rehearsals). None: no ceiling.
     """
 
     name = "franka"
@@ -157,6 +161,7 @@ class FrankaDriver(Driver):
         brake_fraction: float = 0.9,
         contact_allowance: float = 0.015,
         reflex_force: float = REFLEX_FORCE,
+        ceiling: float | None = None,
     ):
         if connection is None:
             import_pylibfranka()  # a clear error naming the extra before anything else
@@ -167,6 +172,7 @@ class FrankaDriver(Driver):
         self.fk = fk
         self.collision_check = collision_check
         self.workspace = tuple(np.asarray(c, dtype=float) for c in workspace)
+        self.ceiling = None if ceiling is None else float(ceiling)
         self.planner = None
         if planner is not None:
             self.use_planner(planner)
@@ -199,13 +205,13 @@ class FrankaDriver(Driver):
 
         Args:
             planner: A :class:`robot.planning.Planner`: its ``fk`` serves the workspace check
-                when no ``fk`` was given, its ``collisions`` the collision check. It gets a
-                ceiling at the workspace's top, so that no link is planned above it.
+                when no ``fk`` was given, its ``collisions`` the collision check. With a
+                ``ceiling``, no link of the arm is planned above it.
         """
         self.planner = planner
         self._planner_checks = None
-        # what is planned stays under the workspace's top, which the TCP may not pass
-        planner.set_ceiling(float(self.workspace[1][2]))
+        if self.ceiling is not None:
+            planner.set_ceiling(self.ceiling)
 
     def _checks(self) -> tuple[ForwardKinematics, list[CollisionCheck], PlannerChecks | None]:
         """The forward kinematics, the collision callbacks and the planner's checks."""

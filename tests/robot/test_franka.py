@@ -240,16 +240,16 @@ def test_a_retreat_and_an_approach_may_touch_with_their_fingers_but_not_with_the
     assert "command 70" in result.reason and "panda_leftfinger-held" in result.reason
 
 
-def test_the_planner_keeps_every_link_under_the_workspace_top():
-    """A transfer planned up to 0.895 m was refused at the 0.9 m top (Cantilever and Dominoes
-    rehearsals): with the Franka driver the planner plans under it.
-    """
+def test_the_planner_keeps_every_link_under_a_ceiling():
+    """A cell's roof: with ``ceiling=`` the Franka driver's planner plans every link under it."""
     from robot.planning import Planner
 
     planner = Planner()
     upright = np.array([0.0, 0.0, 0.0, -0.0698, 0.0, 3.0, 0.0])  # the arm straight up
     assert planner.fk(upright)[2] > 0.9 and planner.collisions(upright) == []
-    FrankaDriver(connection=FakeFranka(REST), planner=planner)
+    FrankaDriver(connection=FakeFranka(REST), planner=planner)  # no ceiling by default
+    assert planner.collisions(upright) == []
+    FrankaDriver(connection=FakeFranka(REST), planner=planner, ceiling=0.9)
     assert "workspace_ceiling" in " ".join(planner.collisions(upright))
     assert planner.collisions(REST) == []
     assert not isinstance(planner.plan_to_qpos(REST, upright), np.ndarray)
