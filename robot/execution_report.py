@@ -49,6 +49,10 @@ class ObjectOutcome:
             order: ``look`` (the frame's number), ``purpose`` (``"pick"``, ``"lift"``,
             ``"release"``), ``points``, ``fitness`` and ``rmse`` (m; None where too few points
             were seen to register) and ``source`` (how its points were found).
+        hold: With a camera, where the look after the lift saw the object in the hand against
+            where the grasp was planned to hold it: ``position_m``, ``turn_deg``, and
+            ``replanned`` (the transfer and the place planned again from the hold seen) or
+            ``replan_failure``; None where the lift was not seen.
     """
 
     name: str
@@ -67,6 +71,7 @@ class ObjectOutcome:
     symmetry: str = ""
     goal: np.ndarray | None = field(default=None, repr=False)
     looks: list[dict[str, Any]] = field(default_factory=list)
+    hold: dict[str, Any] | None = None
     #: The failure can be tried again with another grasp (the hand backed out, or let go).
     retry: bool = field(default=False, repr=False)
 
@@ -90,6 +95,7 @@ class ObjectOutcome:
             "goal_pose": None if self.goal is None else [float(v) for v in self.goal],
             "look_count": len(self.looks),
             "looks": [dict(look) for look in self.looks],
+            "hold": None if self.hold is None else dict(self.hold),
         }
 
 

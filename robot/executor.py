@@ -44,11 +44,19 @@ from robot.execution_report import (  # noqa: F401  (ObjectOutcome, ExecutionRep
     placement_error,
 )
 from robot.motion import (
+    HeldObject,
     Planner,
+    plan_place_from_hold,
     plan_retreat,
 )
-from robot.perception import NoisyPoses, RegisteredPoses, pose_surface_error, same_scene
-from robot.pick_planning import APPROACH, READY, plan_pick
+from robot.perception import (
+    NoisyPoses,
+    RegisteredPoses,
+    nearest_equivalent,
+    pose_surface_error,
+    same_scene,
+)
+from robot.pick_planning import APPROACH, READY, object_obstacles, plan_pick
 from robot.trajectory import GRIPPER_OPEN, STAGES, ObjectMotion, Segment, TimedTrajectory
 from simify_gym.tasks import SettledScene, make_task
 from simify_scene.geometry import matrix_to_pose, pose_to_matrix
@@ -57,12 +65,24 @@ from simify_scene.scene_format import SceneSpec
 SHOULDER_HEIGHT = 0.333  # m above the base: where the Panda's reach is measured from
 MIN_REACH = 0.35  # m: picks and places closer to the base (horizontally) are hard to reach
 BASE_CLEARANCE = 0.12  # m between the base and any object's footprint
+#: A hold seen after the lift this far (m) or this turned (degrees) from the one planned is
+#: planned for again (:meth:`Executor._replanned`); the looks' registrations agree with the
+#: truth to 1-3 mm on the rehearsals' objects.
+HOLD_SHIFT_M = 0.005
+HOLD_TURN_DEG = 3.0
 
 
 def carried(planner: Planner, pose: np.ndarray, q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray:
     """Where an object at ``pose``, held rigidly by the hand, is after ``q_from`` -> ``q_to``."""
     hand = pose_to_matrix(planner.fk(q_to)) @ np.linalg.inv(pose_to_matrix(planner.fk(q_from)))
     return matrix_to_pose(hand @ pose_to_matrix(np.asarray(pose, dtype=float)))
+
+
+def pose_difference(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """How far apart two poses are: metres between their origins, degrees between their frames."""
+    ma, mb = pose_to_matrix(np.asarray(a, float)), pose_to_matrix(np.asarray(b, float))
+    cos = float(np.clip((np.trace(ma[:3, :3].T @ mb[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))
+    return float(np.linalg.norm(ma[:3, 3] - mb[:3, 3])), math.degrees(math.acos(cos))
 
 
 def goal_poses(plan: dict[str, Any]) -> dict[str, np.ndarray]:
@@ -184,6 +204,9 @@ class Executor:
         #: Every segment handed to the driver, with its result, in order (the motion record).
         self.sent: list[tuple[Segment, SegmentResult]] = []
         self._held: tuple[np.ndarray, np.ndarray] | None = None  # see _execute
+        self._hold: dict[str, Any] | None = None  # see _replanned
+        self._world: dict[str, np.ndarray] = {}  # the poses the object's motion was planned in
+        self._ran: ObjectMotion | None = None  # that motion, its tail as planned again
         #: Where the executor perceives an object's pose (to plan from): the driver's pose,
         #: with the configured pose-estimate noise, or registered depth frames (the camera's,
         #: else set in run: a rendered camera's pose depends on where the arm stands).
@@ -339,9 +362,11 @@ class Executor:
                 name, "planning", False, found.failure, found.counts, found.seconds
             )
         else:
+            self._world, self._ran = poses, found.motion
             outcome, q = self._execute(
                 planner, found.motion, name, poses[name], found.goal, found.counts, found.seconds
             )
+            outcome.hold, found.motion = self._hold, self._ran
         outcome.perception_error, outcome.planning_failures = seen, found.failures
         outcome.symmetry, outcome.goal = found.symmetry, found.goal
         return outcome, found.motion, q, found.grasp
@@ -359,7 +384,10 @@ class Executor:
         def failed(stage: str, reason: str):
             return self._failed(name, stage, reason, counts, planning, results), q
 
-        for planned in motion.segments:
+        self._hold = None
+        segments = list(motion.segments)  # the segments after the lift may be planned again
+        while segments:
+            planned = segments.pop(0)
             segment = self._after_stop(planner, planned, results, q)
             if isinstance(segment, str):
                 return failed("placement", segment)
@@ -405,7 +433,48 @@ class Executor:
                     outcome, q = failed("grasp", reason)
                     outcome.retry = opened.ok  # the hand is open above the table again
                     return outcome, np.asarray(opened.qpos, dtype=float)
+                if self.by_looks and self._eyes.seen(name):
+                    segments = self._replanned(planner, name, pick, goal, results, segments)
         return self._placed(name, goal, release_error, offset, failed, results, counts, planning, q)
+
+    def _replanned(self, planner, name: str, pick, goal, results: list, segments: list):
+        """The segments after the lift, planned again where the look saw the object in the hand.
+
+        A grasp that turned or shifted the object as the fingers closed left it elsewhere in the
+        hand than the transfer was planned with (:func:`robot.motion.plan_place_from_hold`);
+        past :data:`HOLD_SHIFT_M` or :data:`HOLD_TURN_DEG` the transfer and the place are
+        planned again from the hold seen. Where that fails, the segments planned before stand
+        (the driver's checks refuse what collides). :attr:`_hold` says what happened.
+
+        Returns:
+            The segments still to run (they release the object at ``goal``).
+        """
+        grasped = next(r.qpos for r in results if r.segment == "grasp")
+        lifted_q = np.asarray(results[-1].qpos, dtype=float)
+        planned = carried(planner, pick, grasped, lifted_q)
+        obj = self.scene.object(name)
+        seen = nearest_equivalent(obj.visual, self._held[0], planned, seed=self.config.seed)
+        moved, turned = pose_difference(seen, planned)
+        self._hold = {"position_m": moved, "turn_deg": turned, "replanned": False}
+        if moved <= HOLD_SHIFT_M and turned <= HOLD_TURN_DEG:
+            return segments
+        obstacles, _ = object_obstacles(self.scene, self._world, skip=name)
+        held = HeldObject(name, tuple(obj.convex_parts), tuple(float(v) for v in seen))
+        seeds = [s.trajectory.qpos[-1] for s in segments if s.name == "transfer"]
+        motion = plan_place_from_hold(
+            planner, lifted_q, grasped, held, goal, obstacles, approach=APPROACH,
+            speed=self.config.speed, ik_seeds=[*seeds, READY], via=READY,
+        )  # fmt: skip
+        if not isinstance(motion, ObjectMotion):
+            self._hold["replan_failure"] = str(motion)
+            self.say(f"{name}: held {moved * 100:.1f} cm, {turned:.0f} deg off; kept the plan")
+            return segments
+        self._hold["replanned"] = True
+        self.say(f"{name}: held {moved * 100:.1f} cm, {turned:.0f} deg off; planned again")
+        first = self._ran
+        done = [s for s in first.segments if s.name in ("approach", "grasp", "lift")]
+        self._ran = ObjectMotion(name, first.grasp_pose, motion.place_pose, done + motion.segments)
+        return list(motion.segments)
 
     def _after_stop(self, planner, segment: Segment, results: list, q) -> Segment | str | None:
         """``segment`` as it runs after a guarded stop on the way down.

@@ -65,6 +65,7 @@ __all__ = [
     "hold",
     "mesh_points",
     "plan_pick_and_place",
+    "plan_place_from_hold",
     "plan_retreat",
     "table_box",
     "time_checked",
@@ -294,19 +295,100 @@ def _pick_and_place(planner: Planner, job: _PickPlace) -> ObjectMotion | Plannin
     if isinstance(transfer, PlanningFailure):
         return transfer
     segments.append(Segment("transfer", transfer))
+    rest = _place_and_retreat(planner, job, transfer.qpos[-1])
+    if isinstance(rest, PlanningFailure):
+        return rest
+    return ObjectMotion(job.object_name, job.grasp, job.place, segments + rest)
 
-    placing = _place(planner, job, transfer.qpos[-1])
+
+def _place_and_retreat(
+    planner: Planner, job: _PickPlace, q: np.ndarray
+) -> list[Segment] | PlanningFailure:
+    """The ``pre_place``, ``descent``, ``release`` and ``retreat`` from the hover ``q``."""
+    placing = _place(planner, job, q)
     if isinstance(placing, PlanningFailure):
         return placing
-    segments.extend(placing)
     planner.detach()
-
     q = placing[-1].trajectory.qpos[-1]
     back = plan_retreat(planner, q, job.approach, speed=job.speed, dt=job.dt)
     if isinstance(back, PlanningFailure):
         return back
-    segments.append(Segment("retreat", back))
-    return ObjectMotion(job.object_name, job.grasp, job.place, segments)
+    return [*placing, Segment("retreat", back)]
+
+
+def plan_place_from_hold(
+    planner: Planner,
+    q_lifted,
+    q_grasp,
+    held_object: HeldObject,
+    goal,
+    obstacles: Obstacles,
+    *,
+    lift: float = 0.10,
+    approach: float = 0.08,
+    speed: float = 0.5,
+    ik_seeds: Sequence[np.ndarray] = (),
+    via: np.ndarray | None = None,
+    **place: float,
+) -> ObjectMotion | PlanningFailure:
+    """The segments after the lift again, for the object where the hand truly holds it.
+
+    :func:`plan_pick_and_place` plans the transfer and the place for the object held where it
+    was grasped; a grasp that turns or shifts it as the fingers close leaves it elsewhere in the
+    hand, and the transfer planned past a neighbour then carries it into that neighbour, and
+    the release puts it off its goal. Planned from where a look after the lift saw it, the
+    hand's place pose puts the object at its goal, and the held object is its own shape where
+    it now is.
+
+    Args:
+        planner: The robot.
+        q_lifted: ``(7,)`` where the lift ended.
+        q_grasp: ``(7,)`` the grasp configuration (links the object overlaps there are exempt).
+        held_object: The object, its ``pose`` where it is at ``q_lifted`` (world frame).
+        goal: ``(7,)`` the object's pose at the release.
+        obstacles: Everything but the held object.
+        lift: Height of the hover above the place pose (m).
+        approach: The retreat's distance (m).
+        speed: Speed factor of every segment but the descent.
+        ik_seeds: More IK start configurations for the place pose.
+        via: A hub configuration the transfer may detour through.
+        **place: ``guard_height``, ``overshoot``, ``descent_speed``, ``force_threshold``,
+            ``dt`` as there.
+
+    Returns:
+        The ``transfer`` to ``retreat`` segments as a motion (its grasp pose: the TCP at
+        ``q_lifted``; its place pose: the hand's at the goal), or the failure. The planner's
+        world holds ``obstacles`` again afterwards, with nothing attached.
+    """
+    tcp = pose_to_matrix(planner.fk(np.asarray(q_lifted, dtype=float)))
+    in_tcp = np.linalg.inv(tcp) @ pose_to_matrix(np.asarray(held_object.pose, dtype=float))
+    goal_m = pose_to_matrix(np.asarray(goal, dtype=float))
+    place_pose = matrix_to_pose(goal_m @ np.linalg.inv(in_tcp))
+    options = {"guard_height": 0.02, "overshoot": 0.01, "descent_speed": 0.05}
+    options.update({"force_threshold": 10.0, "dt": 0.01, **place})
+    job = _PickPlace(
+        matrix_to_pose(tcp), place_pose, np.asarray(q_lifted, dtype=float), obstacles, lift,
+        approach, speed, held_object, None, held_object.name, options["guard_height"],
+        options["overshoot"], options["descent_speed"], options["force_threshold"],
+        options["dt"], ik_seeds, None, via,
+    )  # fmt: skip
+    try:
+        planner.detach()
+        planner.set_obstacles(obstacles)
+        places = _place_configs(planner, job)
+        if isinstance(places, PlanningFailure):
+            return places
+        transfer = _transfer(planner, job, places, job.q0, np.asarray(q_grasp, dtype=float))
+        if isinstance(transfer, PlanningFailure):
+            return transfer
+        rest = _place_and_retreat(planner, job, transfer.qpos[-1])
+        if isinstance(rest, PlanningFailure):
+            return rest
+        segments = [Segment("transfer", transfer), *rest]
+        return ObjectMotion(job.object_name, job.grasp, job.place, segments)
+    finally:
+        planner.detach()
+        planner.set_obstacles(obstacles)
 
 
 def _goal_configs(
@@ -320,20 +402,28 @@ def _goal_configs(
     """
     planner.detach()
     planner.set_obstacles(job.obstacles)
-    configs = {}
-    for name, pose in (("approach", job.grasp), ("transfer", job.place)):
-        found = planner.ik_solutions(pose, job.q0, seeds=job.ik_seeds)
-        if isinstance(found, PlanningFailure):
-            return PlanningFailure(found.reason, name)
-        configs[name] = found[:GOAL_ALTERNATIVES]
+    found = planner.ik_solutions(job.grasp, job.q0, seeds=job.ik_seeds)
+    if isinstance(found, PlanningFailure):
+        return PlanningFailure(found.reason, "approach")
+    places = _place_configs(planner, job)
+    if isinstance(places, PlanningFailure):
+        return places
+    return {"approach": found[:GOAL_ALTERNATIVES], "transfer": places}
+
+
+def _place_configs(planner: Planner, job: _PickPlace) -> list[np.ndarray] | PlanningFailure:
+    """IK solutions of the place pose the hand can retreat from after the release."""
+    found = planner.ik_solutions(job.place, job.q0, seeds=job.ik_seeds)
+    if isinstance(found, PlanningFailure):
+        return PlanningFailure(found.reason, "transfer")
     # checked before any path is planned (a retreat into a neighbour used to fail only after
     # all the rest planned, 0.4-0.5 s per grasp)
-    outs = [_retreat_line(planner, p, job.approach) for p in configs["transfer"]]
-    exits = [p for p, out in zip(configs["transfer"], outs) if not isinstance(out, PlanningFailure)]
+    configs = found[:GOAL_ALTERNATIVES]
+    outs = [_retreat_line(planner, p, job.approach) for p in configs]
+    exits = [p for p, out in zip(configs, outs) if not isinstance(out, PlanningFailure)]
     if not exits:
         return PlanningFailure(f"no way out after the release: {outs[0].reason}", "retreat")
-    configs["transfer"] = exits
-    return configs
+    return exits
 
 
 def _approach_obstacles(job: _PickPlace) -> Obstacles:

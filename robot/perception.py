@@ -99,6 +99,24 @@ class NoisyPoses:
         return pose
 
 
+def nearest_equivalent(
+    mesh: trimesh.Trimesh, pose: np.ndarray, reference: np.ndarray, seed: int = 0
+) -> np.ndarray:
+    """``(7,)`` the pose nearest ``reference`` that puts ``mesh`` where ``pose`` puts it.
+
+    A registration of a symmetric object may land on any of its twins (a cube's quarter turns,
+    a can's every turn about its axis): ICP from ``reference`` onto the surface at ``pose``
+    finds the twin nearest it, so a difference between the two is one of where the object is,
+    not of which frame the registration chose.
+    """
+    points, _ = trimesh.sample.sample_surface(mesh, 2000, seed=seed)
+    at = pose_to_matrix(np.asarray(pose, dtype=float))
+    world = points @ at[:3, :3].T + at[:3, 3]
+    start = pose_to_matrix(np.asarray(reference, dtype=float))
+    fit = register(mesh, world, initial=start, yaw_starts=1, seed=seed)
+    return matrix_to_pose(fit.transform)
+
+
 def pose_surface_error(mesh: trimesh.Trimesh, estimate: np.ndarray, truth: np.ndarray) -> float:
     """ADD-S: mean distance from the mesh's points at ``estimate`` to its surface at ``truth``.
 

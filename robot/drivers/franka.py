@@ -297,6 +297,22 @@ class FrankaDriver(Driver):
                 found = None
         self.carry(found)
 
+    def _refind_carried(self, q: np.ndarray) -> None:
+        """The held object again where the pose source sees it now, lifted in the hand.
+
+        Found at the grasp, it was where the fingers closed on it; they may have turned or
+        shifted it, and a look after the lift sees where it sits for the transfer.
+        """
+        held = self.carried
+        if held is None or self.planner is None or self.scene is None:
+            return
+        try:
+            found = find_carried(self.scene, self.object_pose, self.planner.fk(q), held.q_grasp)
+        except DriverError:  # no pose source: the hold found at the grasp stands
+            return
+        if found is not None and found.name == held.name:
+            self.carry(found)
+
     # ------------------------------------------------------------------ checks
     def commands_for(self, segment: Segment, q_now: np.ndarray) -> np.ndarray:
         """The exact joint commands a segment streams from ``q_now``, after every check.
@@ -419,6 +435,8 @@ class FrankaDriver(Driver):
             return SegmentResult(segment.name, "error", q, reason=f"refused: {self._fault}")
         try:
             q_now = self.connection.read_state().commanded
+            if segment.name == "transfer":
+                self._refind_carried(q_now)
             stream, commands = self.plan_stream(segment, q_now)
         except CommandCheckError as exc:
             reason = f"{where}: refused before sending anything: {exc}"

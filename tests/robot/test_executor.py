@@ -565,3 +565,69 @@ def test_a_drop_from_out_of_view_is_judged_where_the_hand_lets_go(tmp_path):
     assert place["points"] == 0  # the hand held it out of view
     assert outcome.ok, outcome.reason  # judged by the hand's pose, not where the box fell
     assert outcome.position_error < 0.01
+
+
+def turn_in_the_hand(sim, name: str, degrees: float) -> None:
+    """Turn object ``name`` in a sim driver's closed hand by ``degrees`` about the axis the
+    fingers pinch along (through the TCP), as an object grasped off its centre of mass pivots
+    in a pinch."""
+    from mani_skill.utils.structs.pose import Pose
+    from scipy.spatial.transform import Rotation
+
+    from simify_scene.geometry import matrix_to_pose, pose_to_matrix
+
+    tcp = pose_to_matrix(sim.tcp_pose())
+    turn = np.eye(4)
+    turn[:3, :3] = Rotation.from_rotvec(np.radians(degrees) * tcp[:3, 1]).as_matrix()
+    turn[:3, 3] = tcp[:3, 3] - turn[:3, :3] @ tcp[:3, 3]
+    pose = matrix_to_pose(turn @ pose_to_matrix(sim.world_pose(name)))
+    sim.env.objects[name].set_pose(Pose.create_from_pq(pose[:3], pose[3:]))
+
+
+def _turning_in_the_hand(degrees: float):
+    """The simulated arm, blind to the executor, whose fingers turn the box as they close."""
+    from robot.drivers.sim import SimDriver
+
+    class Turning(SimDriver):
+        def object_pose(self, name):
+            raise AssertionError(f"the executor asked the driver where {name!r} is")
+
+        def execute(self, segment):
+            result = super().execute(segment)
+            if segment.name == "grasp":
+                turn_in_the_hand(self, "box", degrees)
+            return result
+
+    return Turning()
+
+
+def _tilt_deg(pose) -> float:
+    """Degrees between a pose's z axis and the world's."""
+    from simify_scene.geometry import pose_to_matrix
+
+    return float(np.degrees(np.arccos(np.clip(pose_to_matrix(pose)[2, 2], -1.0, 1.0))))
+
+
+def test_a_box_turned_in_the_hand_is_carried_and_placed_as_the_look_after_the_lift_saw_it(
+    tmp_path,
+):
+    """The transfer and the place are planned again from the hold the look after the lift saw:
+    the hand tilts to put the turned box on its goal upright, instead of releasing it tilted."""
+    scene = box_scene(tmp_path)
+    driver = _turning_in_the_hand(20.0)
+    report = _looking(scene, driver).run(plan_for(scene, GOAL))
+    (outcome,) = report.objects
+    assert outcome.ok, outcome.reason
+    hold = report.to_dict()["objects"][0]["hold"]
+    assert hold["replanned"] and 12.0 < hold["turn_deg"] < 24.0
+    # where the hand let go (the snapshot at the end of the descent), the box stood upright
+    # on its goal: released from the plan made for the hold at the grasp, it was tilted 20 deg
+    descent = [s for s in driver.snapshots() if s.label == "descent"][-1]
+    released = descent.objects["box"]
+    assert _tilt_deg(released) < 5.0
+    assert np.linalg.norm(released[:2] - np.asarray(GOAL[:2])) < 0.01
+    # a hold seen where it was planned is not planned for again
+    steady = _looking(scene, _blind()).run(plan_for(scene, GOAL))
+    (kept,) = steady.to_dict()["objects"]
+    hold = kept["hold"]
+    assert kept["ok"] and not hold["replanned"] and hold["turn_deg"] < 3.0, hold

@@ -483,6 +483,36 @@ def test_executor_places_a_box_with_the_fake_franka(tmp_path):
     assert ends and all(np.allclose(q, commanded, atol=1e-9) for q, commanded in ends)
 
 
+def test_the_transfer_is_checked_with_the_object_where_it_sits_in_the_hand_after_the_lift(
+    tmp_path,
+):
+    """Found in the hand at the grasp, the held object is found again before the transfer:
+    the fingers may have turned it since (here by 20 degrees), and the transfer carries it so."""
+    from simify_scene.geometry import pose_to_matrix
+    from tests.robot.test_executor import turn_in_the_hand
+
+    scene = table_scene(tmp_path)
+    driver = make_driver("fake-franka")
+    holds, carry, execute = [], driver.carry, driver.execute
+    driver.carry = lambda c: (holds.append(None if c is None else c.pose_in_tcp), carry(c))
+
+    def turning(segment):
+        result = execute(segment)
+        if segment.name == "grasp":
+            turn_in_the_hand(driver.sim, "box", 20.0)
+        return result
+
+    driver.execute = turning
+    Executor(scene, driver, log=None).run(plan_for(scene, GOAL))
+    # the empty hand at the start, the box found at the grasp and again before the transfer,
+    # the empty hand after the release
+    assert [h is None for h in holds] == [True, False, False, True]
+    grasped, lifted = holds[1:3]
+    turn = pose_to_matrix(grasped)[:3, :3].T @ pose_to_matrix(lifted)[:3, :3]
+    angle = np.degrees(np.arccos(np.clip((np.trace(turn) - 1) / 2, -1, 1)))
+    assert 12.0 < angle < 24.0
+
+
 def test_cli_rehearses_on_the_fake_franka_through_the_sim_camera(tmp_path, capsys):
     import json
 
