@@ -27,6 +27,7 @@ import io
 import json
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -184,6 +185,7 @@ def run(
     resume: bool = False,
     progress: bool = True,
     action_encoding: dict[str, Any] | None = None,
+    on_generation: Callable[[dict[str, Any]], None] | None = None,
 ) -> RunResult:
     """Optimise the env's reward for ``generations`` generations, then validate.
 
@@ -217,6 +219,8 @@ def run(
         action_encoding: What the env's actions mean beyond their size (plain JSON values,
             e.g. a height encoding and its range), kept in the checkpoint: a resume refuses
             a checkpoint written with another, whose population would decode differently.
+        on_generation: Called with each new history row once its generation is saved (e.g.
+            a live recording of the search).
 
     Returns:
         The :class:`RunResult`.
@@ -252,7 +256,7 @@ def run(
         action_encoding=action_encoding,
     )
     state = _start(out / CHECKPOINT_NAME, optimizer, settings, resume)
-    _search(evaluator, optimizer, settings, state, out, progress)
+    _search(evaluator, optimizer, settings, state, out, progress, on_generation)
     choice = _choose(evaluator, settings, state)
     return _finish(out, evaluator, optimizer, settings, state, choice)
 
@@ -315,6 +319,7 @@ def _search(
     state: _State,
     out: Path,
     progress: bool,
+    on_generation: Callable[[dict[str, Any]], None] | None = None,
 ) -> None:
     """Run the generations still missing, each checkpointed, under a tqdm progress bar."""
     done = len(state.history)
@@ -330,6 +335,8 @@ def _search(
         for g in range(done, settings.generations):
             row = _generation(evaluator, optimizer, settings, state, g)
             _save(out, optimizer, settings, state)
+            if on_generation is not None:
+                on_generation(dict(row))
             bar.update(1)
             bar.set_postfix(
                 best=f"{row['best_reward']:.4g}",

@@ -2,19 +2,21 @@
 
 :class:`ObjectOutcome` and :class:`ExecutionReport` are the executor's results
 (:class:`robot.executor.Executor`); their ``to_dict`` is ``execution.json``. The helpers here
-judge a placement and record the looks.
+judge a placement and record the looks. An :class:`ExecutionWatcher` is told each segment and
+each object's outcome while the execution runs (a live recording).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
+from robot.drivers.base import SegmentResult
 from robot.perception import RegisteredPoses
-from robot.trajectory import ObjectMotion
+from robot.trajectory import ObjectMotion, Segment
 from simify_scene.plan_format import plan_drop_gap
 
 
@@ -97,6 +99,19 @@ class ObjectOutcome:
             "looks": [dict(look) for look in self.looks],
             "hold": None if self.hold is None else dict(self.hold),
         }
+
+
+class ExecutionWatcher(Protocol):
+    """Told what an execution does while it does it (e.g. a live recording of it)."""
+
+    def started(self, base_pose: np.ndarray) -> None:
+        """The arm stands at ``base_pose`` ``(7,)``, at the ready pose, before any motion."""
+
+    def segment(self, name: str, segment: Segment, result: SegmentResult) -> None:
+        """Object ``name``'s ``segment`` was handed to the driver, which ran it to ``result``."""
+
+    def outcome(self, outcome: ObjectOutcome) -> None:
+        """An object is done with: placed, or stopped at a stage (its looks included)."""
 
 
 @dataclass

@@ -37,6 +37,7 @@ from robot.drivers.base import Driver, SegmentResult
 from robot.execute_config import PERCEPTIONS, ExecuteConfig  # noqa: F401  (re-exported)
 from robot.execution_report import (  # noqa: F401  (ObjectOutcome, ExecutionReport re-exported)
     ExecutionReport,
+    ExecutionWatcher,
     ObjectOutcome,
     drop_allowance,
     looks_of,
@@ -175,6 +176,8 @@ class Executor:
         oracle: The driver's poses are the truth (a simulation's), to report against: each
             pick's ``perception_error`` and the executed score. Default: True without a camera,
             False with one (on a real arm nothing knows better than the looks).
+        watch: Told each segment and each object's outcome as they happen
+            (:class:`~robot.execution_report.ExecutionWatcher`), e.g. a live recording.
 
     Raises:
         ValueError: A camera with ``config.perception_noise``, or the renderer's masks of a
@@ -190,6 +193,7 @@ class Executor:
         log: Callable[[str], None] | None = print,
         camera: Camera | None = None,
         oracle: bool | None = None,
+        watch: ExecutionWatcher | None = None,
     ):
         self.scene = scene
         self.driver = driver
@@ -200,6 +204,8 @@ class Executor:
         self.camera = camera
         self.oracle = camera is None if oracle is None else bool(oracle)
         self.perception = self.config.perception
+        self.watch = watch
+        self._name = ""  # the object being handled (for the watcher)
         self._drop = 0.0  # m a dropped object may rest below its release pose (set per plan)
         #: Every segment handed to the driver, with its result, in order (the motion record).
         self.sent: list[tuple[Segment, SegmentResult]] = []
@@ -238,6 +244,8 @@ class Executor:
         self.driver.use_planner(planner)  # the franka driver checks commands against its world
         self._check_world()
         self.driver.start(self.scene, READY)
+        if self.watch is not None:
+            self.watch.started(base)
         q = READY.copy()
         outcomes: list[ObjectOutcome] = []
         motions: list[ObjectMotion] = []
@@ -245,7 +253,10 @@ class Executor:
             if self.camera is None and self.config.perception in ("registered", "segmented"):
                 self.perceive = self._registered(goals, base)
             for name in plan["order"]:
+                self._name = name
                 outcome, motion, q = self._one(planner, name, goals, q)
+                if self.watch is not None:
+                    self.watch.outcome(outcome)
                 outcomes.append(outcome)
                 if motion is not None:
                     motions.append(motion)
@@ -339,6 +350,8 @@ class Executor:
         """Run one segment on the driver and keep it, with its result, in :attr:`sent`."""
         result = self.driver.execute(segment)
         self.sent.append((segment, result))
+        if self.watch is not None:
+            self.watch.segment(self._name, segment, result)
         return result
 
     def _attempt(self, planner: Planner, name: str, goals: dict, q: np.ndarray, failed: list):

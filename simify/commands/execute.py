@@ -14,6 +14,13 @@ import json
 import sys
 from pathlib import Path
 
+from simify.commands.recording import (
+    add_record_flags,
+    check_record_flags,
+    finish_recording,
+    live_recording,
+)
+
 DRIVER_NAMES = ("sim", "dry-run", "franka", "fake-franka")
 
 
@@ -38,6 +45,7 @@ def add_parser(sub) -> None:
         action="store_true",
         help="skip the pictures of a simulated execution (PNG frames, a grid, a GIF)",
     )
+    add_record_flags(cmd)
     cmd.set_defaults(func=cmd_execute)
 
 
@@ -169,11 +177,19 @@ def cmd_execute(args) -> int:
     from simify_scene.errors import FileFieldError
 
     out = Path(args.out) if args.out else Path(args.plan).resolve().parent / "execution"
+    problem = check_record_flags(args)
+    if problem is not None:
+        print(f"simify execute: error: {problem}", file=sys.stderr)
+        return 2
     camera = None
     try:
         plan, scene, executor = _executor(args, out)
         camera = executor.camera
-        report = executor.run(plan)
+        with live_recording(args, "execution") as live:
+            if live is not None:
+                live.execution_scene(_scene_view(scene.root))
+                executor.watch = live
+            report = executor.run(plan)
     except (FileFieldError, DriverError, CameraError, ValueError, ImportError) as exc:
         print(f"simify execute: error: {exc}", file=sys.stderr)
         return 2
@@ -182,7 +198,20 @@ def cmd_execute(args) -> int:
             camera.close()
     if executor.driver.name != "dry-run":  # a dry run writes its own, as it goes
         _write_motion(out / "trajectories.json", scene, executor.sent)
-    return _write_report(args, out, plan, scene, executor.driver, report)
+    code = _write_report(args, out, plan, scene, executor.driver, report)
+    finish_recording(live, out, scene.root)
+    return code
+
+
+def _scene_view(folder: Path):
+    """The scene as the viewer draws it, None where it cannot (the objects go undrawn)."""
+    from simify.view.errors import ViewError
+    from simify.view.scene_reader import read_scene
+
+    try:
+        return read_scene(folder)
+    except ViewError:
+        return None
 
 
 def _write_motion(path: Path, scene, sent: list) -> None:

@@ -19,6 +19,12 @@ from pathlib import Path
 import numpy as np
 
 from simify.commands.execute import add_base_pose_argument
+from simify.commands.recording import (
+    add_record_flags,
+    check_record_flags,
+    finish_recording,
+    live_recording,
+)
 from simify.envs import make_env, processes
 
 
@@ -101,6 +107,7 @@ def add_parser(sub) -> None:
     _add_compute_arguments(opt)
     _add_encoding_arguments(opt)
     opt.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_record_flags(opt)
     opt.set_defaults(func=cmd_optimize)
 
 
@@ -260,6 +267,8 @@ def cmd_optimize(args) -> int:
         )
     if args.workers is not None and args.workers < 1:
         raise SystemExit("simify: --workers must be >= 1")
+    if check_record_flags(args) is not None:
+        raise SystemExit(f"simify: {check_record_flags(args)}")
     on_ray = args.workers is not None or args.ray_address is not None
     out = Path(args.out or Path("results") / args.env_id)
     if args.resume:
@@ -284,14 +293,17 @@ def cmd_optimize(args) -> int:
             )
             stack.callback(env.close)
             evaluator = stack.enter_context(_evaluator(args, env))
-            return _optimize(args, env, evaluator, out, start)
+            live = stack.enter_context(live_recording(args, "search"))
+            return _optimize(args, env, evaluator, out, start, live)
     except (RayUnavailableError, RayConnectionError, WorkerStartError) as exc:
         print(f"simify: {exc}", file=sys.stderr)
         return 2
 
 
-def _optimize(args, env, evaluator, out: Path, start: float) -> int:
-    """The search on ``evaluator``, then the plan and pictures from ``env``."""
+def _optimize(args, env, evaluator, out: Path, start: float, live=None) -> int:
+    """The search on ``evaluator``, then the plan and pictures from ``env`` (each generation,
+    then the finished folder, in the ``live`` recording, if any).
+    """
     import optim
     from simify_scene.plan_format import write_plan
 
@@ -310,6 +322,7 @@ def _optimize(args, env, evaluator, out: Path, start: float) -> int:
             resume=args.resume,
             progress=not args.quiet,
             action_encoding=env.action_encoding(),
+            on_generation=None if live is None else live.generation,
         )
     except (optim.CheckpointError, ValueError) as exc:
         if not args.resume:
@@ -332,6 +345,7 @@ def _optimize(args, env, evaluator, out: Path, start: float) -> int:
         f" {int(result.rollouts)} rollouts in {time.perf_counter() - start:.0f} s"
     )
     print(f"wrote {out / 'plan.json'}, {out / 'arrangement.png'}, {out / 'rewards.png'}")
+    finish_recording(live, out, args.scene)
     return 0
 
 

@@ -88,12 +88,17 @@ def record_scene(scene: SceneView, recorder: Recorder, tabs: list[Any]) -> None:
     tabs.append(layout.scene_tab(recorder.canvas.rr.blueprint, centre, radius))
 
 
-def record_search(search: SearchView, recorder: Recorder, tabs: list[Any]) -> None:
-    """A search folder: the best arrangement, the rewards per generation, the candidates."""
+def record_search(
+    search: SearchView, recorder: Recorder, tabs: list[Any], *, live: bool = False
+) -> None:
+    """A search folder: the best arrangement, the rewards per generation, the candidates.
+
+    ``live``: the generations were logged as they ran (:mod:`simify.view.live`).
+    """
     recorder.canvas.no_time()
     if search.scene is not None:
         recorder.arrangement(search.scene, search.order, search.goals)
-    for row in search.history:
+    for row in () if live else search.history:
         recorder.generation(row)
     if search.validation:
         recorder.validation(search.validation)
@@ -102,15 +107,23 @@ def record_search(search: SearchView, recorder: Recorder, tabs: list[Any]) -> No
     tabs.append(layout.search_tab(recorder.canvas.rr.blueprint, centre, radius))
 
 
-def record_execution(view: ExecutionView, recorder: Recorder, tabs: list[Any]) -> None:
-    """An execution folder: the arm and the objects over time, the looks, the pictures."""
+def record_execution(
+    view: ExecutionView, recorder: Recorder, tabs: list[Any], *, live: bool = False
+) -> None:
+    """An execution folder: the arm and the objects over time, the looks, the pictures.
+
+    ``live``: the world, the arm's motion, the looks, the outcomes and the segments' lines were
+    logged as they happened (:mod:`simify.view.live`); the rest is logged here.
+    """
     recorder.canvas.no_time()
-    recorder.execution_world(view.scene, view.base_pose)
+    if not live:
+        recorder.execution_world(view.scene, view.base_pose)
     motion = arm_motion(view)
     canvas = recorder.canvas
     if motion is not None:
         drawn = {k: v for k, v in motion.links.items() if k != TCP_LINK}  # the TCP: no mesh
-        recorder.arm(motion.times, drawn)
+        if not live:
+            recorder.arm(motion.times, drawn)
         for j in range(motion.qpos.shape[1]):
             canvas.series(f"execution/joints/joint{j + 1}", f"joint {j + 1}")
             canvas.values_over_time(f"execution/joints/joint{j + 1}", motion.times,
@@ -123,13 +136,15 @@ def record_execution(view: ExecutionView, recorder: Recorder, tabs: list[Any]) -
         elif outcome.goal is not None:  # no scene: the goal's frame alone
             canvas.pose(f"execution/world/goals/{outcome.name}", outcome.goal, static=True)
             canvas.axes(f"execution/world/goals/{outcome.name}", 0.05)
+        if live:
+            continue
         for look in outcome.looks:
             recorder.look(look_time(view, outcome.name, str(look.get("purpose"))),
                           outcome.name, look)  # fmt: skip
         own = [k.time for k in view.keyframes if k.name == outcome.name]
         recorder.placed(own[-1] if own else 0.0, outcome.name, None, ok=outcome.ok,
                         stage=outcome.stage, reason=outcome.reason)  # fmt: skip
-    for key in view.keyframes:
+    for key in () if live else view.keyframes:
         canvas.at_seconds(key.time)
         canvas.event("execution/log", f"{key.name}: {key.segment} {key.status}")
     for seconds, path in view.pictures:
@@ -139,6 +154,24 @@ def record_execution(view: ExecutionView, recorder: Recorder, tabs: list[Any]) -
     goals = [o.goal for o in view.outcomes if o.goal is not None]
     centre = _extent(view.scene, goals)[0]
     tabs.append(layout.execution_tab(canvas.rr.blueprint, centre, view.base_pose[:3]))
+
+
+def finish_search(
+    folder: Path, recorder: Recorder, tabs: list[Any], scene_dir: str | Path | None = None
+) -> None:
+    """What a finished search folder adds to its live recording (see :func:`record_search`)."""
+    scene = None if scene_dir is None else read_scene(scene_dir)
+    record_search(read_search(folder, scene=scene), recorder, tabs, live=True)
+
+
+def finish_execution(
+    folder: Path, recorder: Recorder, tabs: list[Any], scene_dir: str | Path | None = None
+) -> None:
+    """What a finished execution folder adds to its live recording (see
+    :func:`record_execution`).
+    """
+    scene = None if scene_dir is None else read_scene(scene_dir)
+    record_execution(read_execution(folder, scene=scene), recorder, tabs, live=True)
 
 
 def record_pipeline(root: Path, recorder: Recorder, tabs: list[Any]) -> list[str]:
