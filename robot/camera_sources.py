@@ -75,6 +75,7 @@ class RenderedCamera:
         intrinsics: The camera (default a D435 at 640 x 480).
         depth_noise: The sensor's noise; None for exact depth.
         seed: Seed of the depth noise.
+        arm: The arm's link poses now (see :class:`~robot.cameras.SimCamera`); None: no arm.
 
     Attributes:
         renderer: The :class:`~robot.cameras.SimCamera` that draws the frames.
@@ -90,8 +91,9 @@ class RenderedCamera:
         intrinsics: Intrinsics = D435_INTRINSICS,
         depth_noise: DepthNoise | None = SENSOR_NOISE,
         seed: int = 0,
+        arm: Callable[[], dict[str, np.ndarray]] | None = None,
     ):
-        self.renderer = SimCamera(scene, poses, camera_pose, intrinsics, depth_noise, seed)
+        self.renderer = SimCamera(scene, poses, camera_pose, intrinsics, depth_noise, seed, arm)
         self.instance: np.ndarray | None = None
 
     @classmethod
@@ -105,8 +107,12 @@ class RenderedCamera:
     def of_world(
         cls, driver: Any, scene: SceneSpec, camera_pose: np.ndarray, **kwargs: Any
     ) -> RenderedCamera:
-        """A rendered camera of what ``driver`` simulates (:func:`driver_world`)."""
+        """A rendered camera of what ``driver`` simulates (:func:`driver_world`), the arm
+        drawn where the driver knows its links (``link_poses``: the sim and fake-franka
+        drivers).
+        """
         world, poses = driver_world(driver, scene)
+        kwargs.setdefault("arm", getattr(driver, "link_poses", None))
         return cls(world, poses, camera_pose, **kwargs)
 
     @property

@@ -14,6 +14,7 @@ The executor takes its looks through :class:`robot.camera_sources.Camera`;
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 
 import numpy as np
@@ -28,6 +29,8 @@ from simify_scene.scene_format import SceneSpec
 
 #: A D435-like colour-aligned depth camera at 640 x 480 (about 69 x 54 degrees).
 D435_INTRINSICS = Intrinsics(fx=615.0, fy=615.0, cx=320.0, cy=240.0, width=640, height=480)
+#: The Panda as the rendered camera draws it (white and grey, as the arm is).
+ARM_COLOR = (0.86, 0.87, 0.88)
 CAMERA_HEIGHT = 0.55  # m above the table top
 CAMERA_STANDOFF = 0.45  # m beyond the farthest pick or place, horizontally, away from the arm
 #: The depth sensor's noise (Nguyen et al.'s model, see :mod:`real2sim.depth_noise`).
@@ -104,6 +107,9 @@ class SimCamera:
         intrinsics: The camera (default a D435 at 640 x 480).
         depth_noise: The sensor's noise; None for exact depth.
         seed: Seed of the depth noise; every capture draws fresh noise from it.
+        arm: The arm's links' world poses now (``link name -> (7,)``, e.g. the sim driver's
+            ``link_poses``): the Panda is drawn too, over what it hides (the hand over the
+            object it holds), as a real camera sees it; None: no arm.
     """
 
     def __init__(
@@ -114,9 +120,11 @@ class SimCamera:
         intrinsics: Intrinsics = D435_INTRINSICS,
         depth_noise: DepthNoise | None = SENSOR_NOISE,
         seed: int = 0,
+        arm: Callable[[], dict[str, np.ndarray]] | None = None,
     ):
         self.scene = scene
         self.poses = poses
+        self.arm = arm
         self.camera_pose = np.asarray(camera_pose, dtype=np.float64)
         self.intrinsics = intrinsics
         self.depth_noise = depth_noise
@@ -128,17 +136,46 @@ class SimCamera:
 
         Returns:
             The (noisy) frame, with ``camera_pose`` set so ``frame.points_world`` works, and
-            ``(H, W)`` int ids: -1 nothing, 0 the table, ``k`` ``scene.objects[k - 1]``.
+            ``(H, W)`` int ids: -1 nothing (or the arm), 0 the table, ``k``
+            ``scene.objects[k - 1]``.
         """
         now = {o.name: np.asarray(self.poses(o.name), dtype=np.float64) for o in self.scene.objects}
         meshes = [table_mesh(self.scene, now)]
         for obj in self.scene.objects:
             meshes.append(obj.visual.copy().apply_transform(pose_to_matrix(now[obj.name])))
-        rendered = render(meshes, self.intrinsics, self.camera_pose, colors=self.colors)
+        links = arm_meshes(self.arm()) if self.arm is not None else []
+        colors = [*self.colors, *[ARM_COLOR] * len(links)]
+        rendered = render([*meshes, *links], self.intrinsics, self.camera_pose, colors=colors)
         frame = rendered.frame
         if self.depth_noise is not None:
             frame = self.depth_noise.apply(frame, self.rng, rendered.normals)
-        return frame, rendered.instance
+        instance = rendered.instance
+        if links:
+            instance = np.where(instance >= len(meshes), -1, instance)  # the arm is no object
+        return frame, instance
+
+
+def arm_meshes(link_poses: dict[str, np.ndarray]) -> list[trimesh.Trimesh]:
+    """The Panda's visual meshes at ``link_poses`` (world frame), one per link drawn."""
+    out = []
+    for name, pose in link_poses.items():
+        mesh = _link_mesh(name)
+        if mesh is not None:
+            out.append(mesh.copy().apply_transform(pose_to_matrix(np.asarray(pose, float))))
+    return out
+
+
+@functools.cache
+def _link_mesh(name: str) -> trimesh.Trimesh | None:
+    """One link's visual parts as one mesh, link frame (None: a link with no visual)."""
+    from robot.execution_pictures import panda_parts
+
+    parts = panda_parts().get(name, ())
+    if not parts:
+        return None
+    return trimesh.util.concatenate(
+        [trimesh.Trimesh(p.vertices, p.faces, process=False) for p in parts]
+    )
 
 
 def table_mesh(scene: SceneSpec, poses: dict[str, np.ndarray]) -> trimesh.Trimesh:

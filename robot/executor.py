@@ -47,8 +47,10 @@ from robot.execution_report import (  # noqa: F401  (ObjectOutcome, ExecutionRep
 from robot.motion import (
     HeldObject,
     Planner,
+    PlanningFailure,
     plan_place_from_hold,
     plan_retreat,
+    time_checked,
 )
 from robot.perception import (
     NoisyPoses,
@@ -213,6 +215,7 @@ class Executor:
         self._hold: dict[str, Any] | None = None  # see _replanned
         self._world: dict[str, np.ndarray] = {}  # the poses the object's motion was planned in
         self._ran: ObjectMotion | None = None  # that motion, its tail as planned again
+        self._arm_q, self._arm_width = READY.copy(), GRIPPER_OPEN  # the arm's joints and hand
         #: Where the executor perceives an object's pose (to plan from): the driver's pose,
         #: with the configured pose-estimate noise, or registered depth frames (the camera's,
         #: else set in run: a rendered camera's pose depends on where the arm stands).
@@ -242,6 +245,7 @@ class Executor:
             self.driver.base_pose = base
         planner = Planner(base)
         self.driver.use_planner(planner)  # the franka driver checks commands against its world
+        self._arm_q, self._arm_width = READY.copy(), GRIPPER_OPEN
         self._check_world()
         self.driver.start(self.scene, READY)
         if self.watch is not None:
@@ -252,6 +256,8 @@ class Executor:
         try:
             if self.camera is None and self.config.perception in ("registered", "segmented"):
                 self.perceive = self._registered(goals, base)
+            if isinstance(self.perceive, RegisteredPoses):  # the arm out of every frame
+                self.perceive.arm = lambda: planner.link_poses(self._arm_q, self._arm_width)
             for name in plan["order"]:
                 self._name = name
                 outcome, motion, q = self._one(planner, name, goals, q)
@@ -350,6 +356,9 @@ class Executor:
         """Run one segment on the driver and keep it, with its result, in :attr:`sent`."""
         result = self.driver.execute(segment)
         self.sent.append((segment, result))
+        self._arm_q = np.asarray(result.qpos, dtype=float)  # where the arm is, for the looks
+        if result.gripper is not None:
+            self._arm_width = float(result.gripper)
         if self.watch is not None:
             self.watch.segment(self._name, segment, result)
         return result
@@ -361,6 +370,8 @@ class Executor:
         except CameraError as exc:
             unseen = ObjectOutcome(name, "planning", False, f"no look before the pick: {exc}")
             return unseen, None, q, None
+        if isinstance(self.perceive, RegisteredPoses) and not self._eyes.seen(name):
+            q, poses = self._look_from_ready(planner, name, poses, q)
         if self.camera is not None and not self._eyes.seen(name):
             # a pose never seen (the scene's, or a look's long ago) is no place for the hand
             unseen = ObjectOutcome(name, "planning", False, "not seen by the look before the pick")
@@ -449,6 +460,32 @@ class Executor:
                 if self.by_looks and self._eyes.seen(name):
                     segments = self._replanned(planner, name, pick, goal, results, segments)
         return self._placed(name, goal, release_error, offset, failed, results, counts, planning, q)
+
+    def _look_from_ready(self, planner: Planner, name: str, poses: dict, q: np.ndarray):
+        """The arm out of the camera's way (to the ready pose), then another look.
+
+        The hand, just back from a release, can stand between the camera and the next object
+        to pick. Returns where the arm is and the poses of the last look.
+        """
+        if np.abs(np.asarray(q, dtype=float) - READY).max() < 1e-3:
+            return q, poses  # already out of the way
+        planner.set_obstacles(object_obstacles(self.scene, poses, skip="")[0])
+        path = planner.plan_to_qpos(q, READY)
+        timed = path if isinstance(path, PlanningFailure) else time_checked(
+            planner, path, speed=self.config.speed
+        )  # fmt: skip
+        if not isinstance(timed, TimedTrajectory):
+            self.say(f"{name}: not seen, and no way to the ready pose ({timed})")
+            return q, poses
+        result = self._send(Segment("approach", timed))
+        q = np.asarray(result.qpos, dtype=float)
+        if not result.ok:
+            return q, poses
+        self.say(f"{name}: not seen with the arm in view; looking again from the ready pose")
+        try:
+            return q, self._poses()
+        except CameraError:  # no frame: the last look stands, and does not see it
+            return q, poses
 
     def _replanned(self, planner, name: str, pick, goal, results: list, segments: list):
         """The segments after the lift, planned again where the look saw the object in the hand.

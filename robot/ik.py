@@ -61,6 +61,20 @@ class IKSolver:
             self.world.base_matrix @ pose_to_matrix(pin.get_link_pose(self.world.ee))
         )
 
+    def link_poses(self, qpos, gripper_width: float | None = None) -> dict[str, np.ndarray]:
+        """World pose ``(7,)`` of every link at ``qpos`` ``(7,)``, the hand opened to
+        ``gripper_width`` m (None: the model's opening).
+        """
+        pin, world = self.world.pin, self.world
+        full = world.full(qpos)
+        if gripper_width is not None:
+            full[PANDA_DOF:] = float(gripper_width) / 2
+        pin.compute_forward_kinematics(full)
+        return {
+            name: matrix_to_pose(world.base_matrix @ pose_to_matrix(pin.get_link_pose(i)))
+            for i, name in enumerate(pin.get_link_names())
+        }
+
     def clik(self, target, q_full, **options) -> tuple[np.ndarray, bool]:
         """One joint-limited CLIK solve towards a base-frame pose from a model configuration.
 

@@ -31,6 +31,7 @@ from real2sim.segmentation import make_segmenter
 from robot.camera_sources import Camera, RenderedCamera
 from robot.cameras import SimCamera
 from robot.segment_assignment import MIN_POINTS, assign_segments, distance_to
+from robot.self_filter import without_arm
 from simify_scene.geometry import (
     matrix_to_pose,
     parse_noise_stds,
@@ -159,6 +160,10 @@ class RegisteredPoses:
         seed: Seed of the registration's sampling.
 
     Attributes:
+        arm: The arm's link poses now (``name -> (7,)``, world; e.g. from the planner's
+            kinematics at the arm's joints); each frame has the pixels that see the arm made
+            invalid before it is segmented (:func:`robot.self_filter.without_arm`). None: the
+            frames are used as they come.
         frames: Frames captured so far.
         looks: Per estimate: ``name``, ``look`` (the frame's number, from 1), ``purpose`` (what
             the look was for, as :meth:`look` was told), ``points`` (points registered),
@@ -195,6 +200,7 @@ class RegisteredPoses:
                 )
         self.scene, self.camera, self.masks = scene, camera, masks
         self.seed = int(seed)
+        self.arm: Callable[[], dict[str, np.ndarray]] | None = None
         self.segmenter = make_segmenter("geometric") if masks == "segmenter" else None
         self.frames = 0
         self.looks: list[dict[str, Any]] = []
@@ -217,6 +223,8 @@ class RegisteredPoses:
             CameraError: The camera gave no frame (the estimates stay those of the last one).
         """
         frame = self.camera.capture()
+        if self.arm is not None:
+            frame = without_arm(frame, self.arm())
         self.frames += 1
         self._frame, self._estimates, self._purpose = frame, {}, purpose
         if self.masks == "renderer" and isinstance(self.camera, RenderedCamera):  # see __init__

@@ -107,6 +107,10 @@ class Planner:
         """World pose ``(7,)`` of the end-effector link at joint positions ``qpos`` ``(7,)``."""
         return self.kinematics.fk(qpos)
 
+    def link_poses(self, qpos, gripper_width: float | None = None) -> dict[str, np.ndarray]:
+        """World pose ``(7,)`` of every link at ``qpos`` (:meth:`robot.ik.IKSolver.link_poses`)."""
+        return self.kinematics.link_poses(qpos, gripper_width)
+
     def solve_ik(
         self,
         pose,

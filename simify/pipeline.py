@@ -36,6 +36,8 @@ OUTPUTS = {
     "execution": ("execution", "execution.json"),
 }
 RECORD = "pipeline.json"
+#: The folder of the stages' recordings (``simify run --record``).
+RECORDINGS = "recordings"
 
 
 class PipelineError(RuntimeError):
@@ -64,6 +66,8 @@ class PipelineConfig:
         base_pose: ``(x, y, yaw)`` where the arm stands (m, m, rad), for the search's check and
             the execution; None: the executor chooses, beside the objects.
         execute_args: More ``simify execute`` flags (``--host``, ...).
+        record: The search and the execution write their rerun recordings as they work
+            (``--record``), to ``OUT/recordings/search.rrd`` and ``execution.rrd``.
     """
 
     task: str = "stacking"
@@ -80,6 +84,7 @@ class PipelineConfig:
     executable_seconds: float | None = None
     base_pose: tuple[float, float, float] | None = None
     execute_args: tuple[str, ...] = field(default_factory=tuple)
+    record: bool = False
 
 
 def stage_arguments(capture: Path, out: Path, config: PipelineConfig) -> dict[str, list[str]]:
@@ -111,7 +116,19 @@ def stage_arguments(capture: Path, out: Path, config: PipelineConfig) -> dict[st
     execution += ["--seed", str(config.seed), *base, *config.execute_args]
     if not config.pictures:
         execution.append("--no-pictures")
+    if config.record:
+        search += ["--record", str(out / RECORDINGS / "search.rrd")]
+        execution += ["--record", str(out / RECORDINGS / "execution.rrd")]
     return dict(real2sim=real2sim, search=search, evaluation=evaluation, execution=execution)
+
+
+def _settings(argv: list[str]) -> list[str]:
+    """A stage's arguments but ``--record FILE``: a recording changes nothing a stage makes."""
+    out = list(argv)
+    while "--record" in out:
+        i = out.index("--record")
+        del out[i : i + 2]
+    return out
 
 
 def run_pipeline(
@@ -280,7 +297,9 @@ def _check_same_run(record: dict[str, Any], arguments: dict[str, list[str]], out
     """Refuse to reuse a finished stage that was run with other arguments."""
     for stage, entry in record["stages"].items():
         folder, marker = OUTPUTS[stage]
-        if (out / folder / marker).exists() and entry["argv"] != arguments[stage]:
+        if (out / folder / marker).exists() and _settings(entry["argv"]) != _settings(
+            arguments[stage]
+        ):
             raise PipelineError(
                 f"{out} holds a run whose {stage} stage had other settings"
                 f" (`simify {' '.join(entry['argv'])}`); use another --out, or delete"

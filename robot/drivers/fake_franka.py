@@ -397,6 +397,10 @@ class FakeFrankaDriver(FrankaDriver):
         """A simulated body's pose (see :meth:`SimDriver.world_pose`)."""
         return self.sim.world_pose(name)
 
+    def link_poses(self) -> dict[str, np.ndarray]:
+        """The simulated arm's link poses (see :meth:`SimDriver.link_poses`)."""
+        return self.sim.link_poses()
+
     def snapshots(self) -> list:
         """The simulation's snapshots (see :meth:`SimDriver.snapshots`)."""
         return self.sim.snapshots()

@@ -343,6 +343,11 @@ class SimDriver(Driver):
         pose = env.objects[name].pose
         return np.concatenate([pose.p[0].numpy(), pose.q[0].numpy()]).astype(float)
 
+    def link_poses(self) -> dict[str, np.ndarray]:
+        """The arm's links' world poses now, ``name -> (7,)`` (a rendered camera draws them)."""
+        self._require()
+        return {link.name: link.pose.raw_pose[0].numpy().astype(float) for link in self._links}
+
     def contact_force(self) -> np.ndarray:
         """Net contact force (N, world frame) on the hand and fingers from everything else."""
         px = self._require().scene.px
@@ -369,7 +374,7 @@ class SimDriver(Driver):
 
     def _snap(self, label: str) -> None:
         env = self._require()
-        links = {link.name: link.pose.raw_pose[0].numpy().astype(float) for link in self._links}
+        links = self.link_poses()
         objects = {n: self.world_pose(n) for n in env.objects}
         self._snapshots.append(Snapshot(label, self.steps * self.dt, links, objects))
 

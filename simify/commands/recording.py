@@ -42,13 +42,19 @@ def check_record_flags(args) -> str | None:
         return None
     if not str(args.record).endswith(".rrd"):
         return f"--record {args.record}: the file must end in .rrd"
+    missing = rerun_missing()  # before any work: no run starts that could not be recorded
+    return None if missing is None else f"--record: {missing}"
+
+
+def rerun_missing() -> str | None:
+    """Why the recordings cannot be written (the view extra is missing), or None."""
     from simify.view.canvas import import_rerun
     from simify.view.errors import ViewerMissing
 
-    try:  # before any work: a run is not started that could not be recorded
+    try:
         import_rerun()
     except ViewerMissing as exc:
-        return f"--record: {exc}"
+        return str(exc)
     return None
 
 

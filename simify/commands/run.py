@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 
 from real2sim.roles import TASK_NAMES
-from simify.commands.execute import add_arm_arguments
+from simify.commands.execute import add_arm_arguments, add_camera_arguments
 
 
 def add_parser(sub) -> None:
@@ -40,7 +40,14 @@ def add_parser(sub) -> None:
         help="keep the validation's best candidate even where the executor cannot plan it"
         " (default: the best one it can plan, simify optimize --executable)",
     )
+    cmd.add_argument(
+        "--record",
+        action="store_true",
+        help="the search and the execution write rerun recordings as they work, to"
+        " OUT/recordings/ (simify optimize --record); needs the view extra",
+    )
     add_arm_arguments(cmd)
+    add_camera_arguments(cmd)  # the execution stage's eyes (simify execute --camera)
     cmd.set_defaults(func=cmd_run)
 
 
@@ -51,8 +58,10 @@ def cmd_run(args) -> int:
     from simify.pipeline import PipelineConfig, PipelineError, run_pipeline
 
     extra: list[str] = []
-    if args.host is not None:
-        extra += ["--host", args.host]
+    for flag, value in (("--host", args.host), ("--camera", args.camera),
+                        ("--camera-pose", args.camera_pose)):  # fmt: skip
+        if value is not None:
+            extra += [flag, str(value)]
     config = PipelineConfig(
         task=args.task,
         roles=args.roles,
@@ -67,7 +76,15 @@ def cmd_run(args) -> int:
         executable=not args.no_executable_check,
         base_pose=None if args.base_pose is None else tuple(args.base_pose),
         execute_args=tuple(extra),
+        record=args.record,
     )
+    if args.record:
+        from simify.commands.recording import rerun_missing
+
+        missing = rerun_missing()
+        if missing is not None:  # before any stage runs
+            print(f"simify run: error: --record: {missing}", file=sys.stderr)
+            return 2
     try:
         summary = run_pipeline(args.capture, args.out, config)
     except PipelineError as exc:

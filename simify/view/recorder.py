@@ -1,7 +1,8 @@
 """The :class:`Recorder`: Simify's events logged to a rerun recording, one call per event.
 
-``simify view`` logs a finished folder through it (:mod:`simify.view.record`). A command can
-call the same methods while its work happens, for a later ``--record FILE`` flag::
+``simify view`` logs a finished folder through it (:mod:`simify.view.record`); ``--record
+FILE`` on optimize and execute calls the same methods while the work happens
+(:mod:`simify.view.live`)::
 
     recorder = Recorder(file="run.rrd")
     recorder.scene(read_scene(scene_dir))             # real2sim: the scene it wrote

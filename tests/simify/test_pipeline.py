@@ -72,6 +72,28 @@ def test_a_rerun_reuses_every_finished_stage(job, capture):
     assert any("search: reused" in line for line in lines)
 
 
+def test_a_rerun_with_record_reuses_every_finished_stage(job, capture):
+    """A recording changes nothing a stage makes: its flag is no other setting."""
+    out, _ = job
+    recorded = PipelineConfig(**{**QUICK.__dict__, "record": True})
+    again = run_pipeline(capture, out, recorded, log=None)
+    assert set(again["stages"].values()) == {"reused"}
+
+
+def test_record_gives_the_search_and_the_execution_their_recording(tmp_path):
+    from simify.cli import build_parser
+    from simify.pipeline import stage_arguments
+
+    out = tmp_path / "out"
+    stages = stage_arguments(tmp_path, out, PipelineConfig(record=True))
+    parser = build_parser()
+    assert parser.parse_args(stages["search"]).record == str(out / "recordings" / "search.rrd")
+    execution = parser.parse_args(stages["execution"]).record
+    assert execution == str(out / "recordings" / "execution.rrd")
+    assert "--record" not in stages["real2sim"] + stages["evaluation"]
+    assert "--record" not in stage_arguments(tmp_path, out, PipelineConfig())["search"]
+
+
 def test_a_rerun_with_other_settings_is_refused_and_changes_nothing(job, capture):
     out, _ = job
     record = (out / "pipeline.json").read_bytes()
@@ -178,3 +200,27 @@ def test_the_search_stage_passes_the_executable_time_limit(tmp_path):
     assert args.executable and args.executable_seconds == 0.0  # 0: no limit
     with pytest.raises(SystemExit, match="--executable-seconds must be >= 0"):
         main([*search["search"][:-2], "--executable-seconds", "-1"])
+
+
+def test_run_passes_its_camera_to_the_execution_stage(tmp_path, monkeypatch):
+    import simify.pipeline as pipeline
+
+    configs = []
+
+    def recorded(capture, out, config, **_):
+        configs.append(config)
+        return {"stages": {stage: "done" for stage in pipeline.STAGES}}
+
+    monkeypatch.setattr(pipeline, "run_pipeline", recorded)
+    pose = tmp_path / "camera_pose.json"
+    argv = ["run", str(tmp_path), "--out", str(tmp_path / "out"), "--driver", "fake-franka"]
+    assert main([*argv, "--camera", "sim", "--camera-pose", str(pose)]) == 0
+    (config,) = configs
+    stages = pipeline.stage_arguments(tmp_path, tmp_path / "out", config)
+    from simify.cli import build_parser
+
+    execution = build_parser().parse_args(stages["execution"])
+    assert (execution.driver, execution.camera, execution.camera_pose) == (
+        "fake-franka", "sim", str(pose),
+    )  # fmt: skip
+    assert "--camera" not in stages["search"]
