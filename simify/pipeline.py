@@ -66,8 +66,9 @@ class PipelineConfig:
         base_pose: ``(x, y, yaw)`` where the arm stands (m, m, rad), for the search's check and
             the execution; None: the executor chooses, beside the objects.
         execute_args: More ``simify execute`` flags (``--host``, ...).
-        record: The search and the execution write their rerun recordings as they work
-            (``--record``), to ``OUT/recordings/search.rrd`` and ``execution.rrd``.
+        record: real2sim, the search and the execution write their rerun recordings as they
+            work (``--record``), to ``OUT/recordings/scene.rrd``, ``search.rrd`` and
+            ``execution.rrd``.
     """
 
     task: str = "stacking"
@@ -117,6 +118,7 @@ def stage_arguments(capture: Path, out: Path, config: PipelineConfig) -> dict[st
     if not config.pictures:
         execution.append("--no-pictures")
     if config.record:
+        real2sim += ["--record", str(out / RECORDINGS / "scene.rrd")]
         search += ["--record", str(out / RECORDINGS / "search.rrd")]
         execution += ["--record", str(out / RECORDINGS / "execution.rrd")]
     return dict(real2sim=real2sim, search=search, evaluation=evaluation, execution=execution)

@@ -7,6 +7,12 @@ import sys
 from pathlib import Path
 
 from real2sim.roles import TASK_NAMES
+from simify.commands.recording import (
+    add_record_flags,
+    check_record_flags,
+    finish_recording,
+    live_recording,
+)
 
 
 def add_parser(sub) -> None:
@@ -37,6 +43,7 @@ def add_parser(sub) -> None:
     cmd.add_argument("--no-refine", action="store_true", help="skip the ICP pose refinement")
     cmd.add_argument("--overwrite", action="store_true", help="replace an existing --out folder")
     cmd.add_argument("--quiet", action="store_true")
+    add_record_flags(cmd)
     cmd.set_defaults(func=cmd_real2sim)
 
 
@@ -48,6 +55,10 @@ def cmd_real2sim(args) -> int:
     from real2sim.pipeline import Real2SimConfig, run_real2sim
     from real2sim.roles import Roles, load_roles
 
+    problem = check_record_flags(args)
+    if problem is not None:
+        print(f"simify real2sim: error: {problem}", file=sys.stderr)
+        return 2
     try:
         segmenter_config = {}
         if args.masks is not None:
@@ -70,17 +81,28 @@ def cmd_real2sim(args) -> int:
             physics=physics,
             roles=load_roles(args.roles) if args.roles else Roles(),
         )
-        result = run_real2sim(
-            args.input,
-            args.out,
-            config,
-            overwrite=args.overwrite,
-            log=None if args.quiet else print,
-        )
+        with live_recording(args, "scene") as live:
+            result = run_real2sim(
+                args.input, args.out, config, overwrite=args.overwrite, log=_log(args, live)
+            )
     except (Real2SimError, BackendUnavailableError, FileExistsError, ValueError) as exc:
         print(f"simify real2sim: error: {exc}", file=sys.stderr)
         return 2
     print(f"scene: {result.scene_dir} ({len(result.objects)} objects, task {config.task})")
     print(f"report: {result.scene_dir / 'report'}")
     print(f"next: simify optimize Simify-Scene --scene {result.scene_dir}")
+    finish_recording(live, result.scene_dir)
     return 0
+
+
+def _log(args, live):
+    """real2sim's progress lines: printed (but with --quiet) and in the live recording."""
+    if live is None:
+        return None if args.quiet else print
+
+    def log(line: str) -> None:
+        if not args.quiet:
+            print(line)
+        live.line(line)
+
+    return log

@@ -43,8 +43,8 @@ def add_parser(sub) -> None:
     cmd.add_argument(
         "--record",
         action="store_true",
-        help="the search and the execution write rerun recordings as they work, to"
-        " OUT/recordings/ (simify optimize --record); needs the view extra",
+        help="real2sim, the search and the execution write rerun recordings as they work,"
+        " to OUT/recordings/ (simify optimize --record); needs the view extra",
     )
     add_arm_arguments(cmd)
     add_camera_arguments(cmd)  # the execution stage's eyes (simify execute --camera)

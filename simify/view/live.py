@@ -1,12 +1,14 @@
-"""Recordings written while the work happens: ``--record FILE.rrd`` on optimize and execute.
+"""Recordings written while the work happens: ``--record FILE.rrd`` on real2sim, optimize and
+execute.
 
-A :class:`LiveRecording` logs each event as the command meets it — a search's generations, an
-arm's segments as they ran, each look and each object's outcome — to ``FILE.rrd.part`` (and,
-with ``watch``, to a web viewer served on 127.0.0.1 while the command runs). When the command
-has written its folder, :meth:`LiveRecording.finish` logs what only the finished folder holds
-(the arrangement and the validation of a search; the objects' motion, the pictures and the
-summary of an execution) as ``simify view`` would, with its layout, and renames the file to
-``FILE.rrd``. A command that fails part-way keeps what was logged so far in ``FILE.rrd.part``.
+A :class:`LiveRecording` logs each event as the command meets it — real2sim's progress lines, a
+search's generations, an arm's segments as they ran, each look and each object's outcome — to
+``FILE.rrd.part`` (and, with ``watch``, to a web viewer served on 127.0.0.1 while the command
+runs). When the command has written its folder, :meth:`LiveRecording.finish` logs what only the
+finished folder holds (the scene's points and meshes; the arrangement and the validation of a
+search; the objects' motion, the pictures and the summary of an execution) as ``simify view``
+would, with its layout, and renames the file to ``FILE.rrd``. A command that fails part-way
+keeps what was logged so far in ``FILE.rrd.part``.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ class LiveRecording:
 
     Args:
         file: The ``.rrd`` file (written as ``FILE.rrd.part`` until :meth:`finish`).
-        kind: What the command makes: ``"search"`` or ``"execution"`` (the application id).
+        kind: What the command makes: ``"scene"``, ``"search"`` or ``"execution"``.
         watch_port: Also serve the recording live in rerun's web viewer on this port of
             127.0.0.1 (0: a free one); None: the file only.
 
@@ -48,6 +50,11 @@ class LiveRecording:
         self._base: np.ndarray | None = None
         self._scene: SceneView | None = None
         self._gripper = 0.08  # the hand's opening (m), open at the start as in simify view
+
+    # -- a scene (real2sim) ----------------------------------------------------------------
+    def line(self, text: str) -> None:
+        """A progress line of real2sim (its ``log``), in the scene's log as it comes."""
+        self.recorder.canvas.event("scene/log", str(text))
 
     # -- a search -------------------------------------------------------------------------
     def generation(self, row: dict[str, Any]) -> None:
@@ -96,10 +103,13 @@ class LiveRecording:
     def finish(self, folder: str | Path, scene_dir: str | Path | None = None) -> None:
         """Log what the finished ``folder`` adds, with its layout, and complete the file."""
         from simify.view import layout
-        from simify.view.record import finish_execution, finish_search
+        from simify.view.record import finish_execution, finish_search, record_scene
+        from simify.view.scene_reader import read_scene
 
         tabs: list[Any] = []
-        if self.kind == "search":
+        if self.kind == "scene":
+            record_scene(read_scene(folder), self.recorder, tabs)
+        elif self.kind == "search":
             finish_search(Path(folder), self.recorder, tabs, scene_dir=scene_dir)
         else:
             finish_execution(Path(folder), self.recorder, tabs, scene_dir=scene_dir)

@@ -98,6 +98,20 @@ def test_simify_optimize_record_has_every_generation_and_the_arrangement(tmp_pat
     assert "/search/validation" in got
 
 
+def test_simify_real2sim_record_has_its_progress_and_the_scene(tmp_path):
+    from tests.simify.test_view import write_capture
+
+    capture, file = write_capture(tmp_path / "capture"), tmp_path / "scene.rrd"
+    argv = ["real2sim", str(capture), "--out", str(tmp_path / "scene"), "--task", "stacking"]
+    assert main([*argv, "--quiet", "--record", str(file)]) == 0
+    got = entities(file)
+    lines = [line[0] for line in got["/scene/log"]["TextLog:text"] if line is not None]
+    assert len(lines) >= 3  # real2sim's progress, though --quiet printed none of it
+    objects = [p for p in got if p.startswith("/scene/world/objects/") and p.count("/") == 4]
+    assert len(objects) == 3  # a box, a can and a block, over their captured points
+    assert any(p.startswith("/scene/world/points/") for p in got)
+
+
 @pytest.mark.parametrize(
     ("flags", "message"),
     [

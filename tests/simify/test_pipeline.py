@@ -80,7 +80,7 @@ def test_a_rerun_with_record_reuses_every_finished_stage(job, capture):
     assert set(again["stages"].values()) == {"reused"}
 
 
-def test_record_gives_the_search_and_the_execution_their_recording(tmp_path):
+def test_record_gives_real2sim_the_search_and_the_execution_their_recording(tmp_path):
     from simify.cli import build_parser
     from simify.pipeline import stage_arguments
 
@@ -90,7 +90,8 @@ def test_record_gives_the_search_and_the_execution_their_recording(tmp_path):
     assert parser.parse_args(stages["search"]).record == str(out / "recordings" / "search.rrd")
     execution = parser.parse_args(stages["execution"]).record
     assert execution == str(out / "recordings" / "execution.rrd")
-    assert "--record" not in stages["real2sim"] + stages["evaluation"]
+    assert parser.parse_args(stages["real2sim"]).record == str(out / "recordings" / "scene.rrd")
+    assert "--record" not in stages["evaluation"]
     assert "--record" not in stage_arguments(tmp_path, out, PipelineConfig())["search"]
 
 
