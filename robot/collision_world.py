@@ -31,6 +31,9 @@ EDGE_RESOLUTION = 0.01
 HELD_BY = ("panda_hand", "panda_leftfinger", "panda_rightfinger")
 #: The name and extents (m) of the slab over the cell (:meth:`CollisionWorld.set_ceiling`).
 CEILING = "workspace_ceiling"
+#: The pair a configuration whose TCP leaves the box of :meth:`CollisionWorld.set_tcp_box`
+#: collides as.
+TCP_BOX = "panda_hand_tcp-workspace_box"
 CEILING_SIZE = (6.0, 6.0, 1.0)
 
 
@@ -60,6 +63,7 @@ class CollisionWorld:
         self.gripper_width = GRIPPER_OPEN
         self._boxes: dict = {}  # name -> fcl object, base frame
         self._ceiling = False
+        self._tcp_box: tuple[np.ndarray, np.ndarray] | None = None  # world frame, see set_tcp_box
         self._cloud: tuple[np.ndarray, float] | None = None  # points (base frame), resolution
         self._cloud_object = None  # its OcTree, built when a held object is first checked
         self._attached = False
@@ -123,6 +127,25 @@ class CollisionWorld:
         slab = fcl.CollisionObject(fcl.Box(*CEILING_SIZE), p[:3], p[3:])
         self._world.set_normal_object(CEILING, slab)
         self._ceiling = True
+
+    def set_tcp_box(self, low, high) -> None:
+        """Keep the end-effector link's origin (the TCP) inside the box ``low`` .. ``high``
+        (world frame, m): a configuration with the TCP outside collides with
+        :data:`TCP_BOX`. ``None, None`` removes the bound.
+        """
+        if low is None or high is None:
+            self._tcp_box = None
+            return
+        self._tcp_box = (np.asarray(low, dtype=float), np.asarray(high, dtype=float))
+
+    def tcp_outside(self, q) -> bool:
+        """Whether the TCP at ``q`` lies outside the box of :meth:`set_tcp_box` (False: none)."""
+        if self._tcp_box is None:
+            return False
+        self.pin.compute_forward_kinematics(self.full(q))
+        tcp = (self.base_matrix @ pose_to_matrix(self.pin.get_link_pose(self.ee)))[:3, 3]
+        low, high = self._tcp_box
+        return bool(np.any(tcp < low) or np.any(tcp > high))
 
     def _add_box(self, box, res: float, reach: float) -> np.ndarray:
         """Add one box obstacle to the world; its surface points within ``reach``, base frame."""
@@ -225,6 +248,8 @@ class CollisionWorld:
         pairs = {f"{c.link_name1}-{c.link_name2}" for c in res}
         if attached:
             pairs |= set(self.held_hits(self.full(qpos)))
+        if self.tcp_outside(qpos):
+            pairs.add(TCP_BOX)
         return sorted(pairs)
 
     def collides(self, q: np.ndarray) -> bool:
@@ -240,6 +265,8 @@ class CollisionWorld:
                 return True
         finally:
             self._world.set_use_attach(self._attached)
+        if self.tcp_outside(q):
+            return True
         return bool(self._attached and self._held is not None and self.held_hits(q))
 
     def first_collision(self, path, *, attached: bool = False) -> str | None:

@@ -154,6 +154,10 @@ class Planner:
         """Replace the world's obstacles (see :meth:`CollisionWorld.set_obstacles`)."""
         self.world.set_obstacles(obstacles, reach=reach)
 
+    def set_tcp_box(self, low, high) -> None:
+        """Keep the TCP inside a box (world frame); see :meth:`CollisionWorld.set_tcp_box`."""
+        self.world.set_tcp_box(low, high)
+
     def set_ceiling(self, height: float | None) -> None:
         """Keep every link under ``height`` (world z, m); see :meth:`CollisionWorld.set_ceiling`."""
         self.world.set_ceiling(height)

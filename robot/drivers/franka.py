@@ -65,6 +65,9 @@ from robot.trajectory import PANDA_DOF, Segment
 ACCELERATION_LIMITS = np.asarray(PANDA_ACC_LIMITS, dtype=float)
 #: Joint jerk limits of the Panda (rad/s^3), from Franka's datasheet.
 JERK_LIMITS = np.asarray(PANDA_JERK_LIMITS, dtype=float)
+#: How far inside the workspace box's checked margin the planner keeps the TCP (m): the timed
+#: commands between a path's waypoints stray a few millimetres from its checked edges.
+PLANNER_SLACK = 0.01
 #: Default TCP workspace box (m) in the scene's world frame (table top at z = 0).
 DEFAULT_WORKSPACE = ((-0.9, -0.7, -0.02), (0.7, 0.7, 0.9))
 #: A gripper command at most this wide (m) closes the hand; a measured opening wider than
@@ -174,8 +177,6 @@ class FrankaDriver(Driver):
         self.workspace = tuple(np.asarray(c, dtype=float) for c in workspace)
         self.ceiling = None if ceiling is None else float(ceiling)
         self.planner = None
-        if planner is not None:
-            self.use_planner(planner)
         self.pose_estimator = pose_estimator
         acc = np.asarray(acceleration_limits, dtype=float).reshape(PANDA_DOF)
         self.limits = replace(limits or panda_limits(), acceleration=acc)
@@ -191,6 +192,8 @@ class FrankaDriver(Driver):
         self.brake_fraction = float(brake_fraction)
         self.contact_allowance = float(contact_allowance)
         self.collision_behavior = CollisionBehavior.scaled(reflex_force)
+        if planner is not None:  # last: it reads the workspace and the sweep tolerance
+            self.use_planner(planner)
         self.scene: Any = None
         self._started = False
         self._fault: str | None = None
@@ -205,11 +208,18 @@ class FrankaDriver(Driver):
 
         Args:
             planner: A :class:`robot.planning.Planner`: its ``fk`` serves the workspace check
-                when no ``fk`` was given, its ``collisions`` the collision check. With a
-                ``ceiling``, no link of the arm is planned above it.
+                when no ``fk`` was given, its ``collisions`` the collision check. The planner
+                then keeps the TCP inside the workspace box, less the sweep tolerance and
+                :data:`PLANNER_SLACK` (so what it plans is not refused at the box's edge: 2 of
+                30 rehearsals were, their paths 5 mm from it); with a ``ceiling``, no link of
+                the arm is planned above it.
         """
         self.planner = planner
         self._planner_checks = None
+        if self.fk is None:  # the box is in the planner's world frame
+            margin = self.sweep_tolerance + PLANNER_SLACK
+            low, high = self.workspace
+            planner.set_tcp_box(low + margin, high - margin)
         if self.ceiling is not None:
             planner.set_ceiling(self.ceiling)
 

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from robot.collision_world import TCP_BOX
 from robot.drivers import make_driver
 from robot.drivers.base import PANDA_JERK_LIMITS, command_stream_problems, panda_limits, resample
 from robot.drivers.command_stream import CommandStream
@@ -248,11 +249,33 @@ def test_the_planner_keeps_every_link_under_a_ceiling():
     upright = np.array([0.0, 0.0, 0.0, -0.0698, 0.0, 3.0, 0.0])  # the arm straight up
     assert planner.fk(upright)[2] > 0.9 and planner.collisions(upright) == []
     FrankaDriver(connection=FakeFranka(REST), planner=planner)  # no ceiling by default
-    assert planner.collisions(upright) == []
+    assert planner.collisions(upright) == [TCP_BOX]  # only its TCP, above the workspace
     FrankaDriver(connection=FakeFranka(REST), planner=planner, ceiling=0.9)
     assert "workspace_ceiling" in " ".join(planner.collisions(upright))
     assert planner.collisions(REST) == []
     assert not isinstance(planner.plan_to_qpos(REST, upright), np.ndarray)
+
+
+def test_the_planner_keeps_the_tcp_inside_the_workspace_box_less_its_margins():
+    """The driver refuses a TCP within 5 mm of its workspace box's walls; its planner keeps
+    the TCP 1 cm farther in, so a plan is not refused at the wall."""
+    from robot.drivers.franka import DEFAULT_WORKSPACE, PLANNER_SLACK
+    from robot.planning import Planner
+
+    planner = Planner()
+    raised = REST + np.array([0.0, -0.3, 0.0, 0.3, 0.0, 0.0, 0.0])
+    low, high = (np.asarray(c, float) for c in DEFAULT_WORKSPACE)
+    top = planner.fk(raised)[2] + 0.01  # the raised TCP 1 cm under the top: inside the box
+    assert planner.fk(REST)[2] < top - 0.05
+    high[2] = top
+    assert planner.collisions(raised) == []  # no box before a Franka driver is given it
+    driver = FrankaDriver(connection=FakeFranka(REST), planner=planner, workspace=(low, high))
+    assert planner.collisions(raised) == [TCP_BOX] and planner.collisions(REST) == []
+    assert 0.01 < driver.sweep_tolerance + PLANNER_SLACK  # what keeps it out
+    refused = planner.plan_to_qpos(REST, raised)
+    assert not isinstance(refused, np.ndarray) and TCP_BOX in str(refused)
+    below = REST + np.array([0.0, -0.1, 0.0, 0.1, 0.0, 0.0, 0.0])  # lower: planned
+    assert isinstance(planner.plan_to_qpos(REST, below), np.ndarray)
 
 
 def test_the_held_object_is_collision_checked_while_carried():
