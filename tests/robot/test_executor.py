@@ -392,6 +392,10 @@ def test_sim_places_a_box_by_its_looks_without_asking_the_driver(tmp_path):
     data = report.to_dict()
     assert data["objects"][0]["look_count"] == 4 and data["checks"] == "looks"
     assert data["perception"] == "segmented" and data["camera"].startswith("RenderedCamera")
+    # a hold seen where it was planned (a box a quarter turn off is the same box) is not
+    # planned for again
+    hold = data["objects"][0]["hold"]
+    assert not hold["replanned"] and hold["turn_deg"] < 3.0 and hold["position_m"] < 0.005, hold
     # no oracle: no perception error against the truth, and the score is the last look's
     assert outcome.perception_error is None and data["score_from"] == "looks"
     assert report.executed_score == pytest.approx(50.0, abs=1.0)
@@ -626,8 +630,3 @@ def test_a_box_turned_in_the_hand_is_carried_and_placed_as_the_look_after_the_li
     released = descent.objects["box"]
     assert _tilt_deg(released) < 5.0
     assert np.linalg.norm(released[:2] - np.asarray(GOAL[:2])) < 0.01
-    # a hold seen where it was planned is not planned for again
-    steady = _looking(scene, _blind()).run(plan_for(scene, GOAL))
-    (kept,) = steady.to_dict()["objects"]
-    hold = kept["hold"]
-    assert kept["ok"] and not hold["replanned"] and hold["turn_deg"] < 3.0, hold
