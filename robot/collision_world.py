@@ -138,12 +138,16 @@ class CollisionWorld:
             return
         self._tcp_box = (np.asarray(low, dtype=float), np.asarray(high, dtype=float))
 
+    def tcp_matrix(self, q) -> np.ndarray:
+        """``(4, 4)`` world pose of the end-effector link (the TCP) at ``q`` ``(7,)``."""
+        self.pin.compute_forward_kinematics(self.full(q))
+        return self.base_matrix @ pose_to_matrix(self.pin.get_link_pose(self.ee))
+
     def tcp_outside(self, q) -> bool:
         """Whether the TCP at ``q`` lies outside the box of :meth:`set_tcp_box` (False: none)."""
         if self._tcp_box is None:
             return False
-        self.pin.compute_forward_kinematics(self.full(q))
-        tcp = (self.base_matrix @ pose_to_matrix(self.pin.get_link_pose(self.ee)))[:3, 3]
+        tcp = self.tcp_matrix(q)[:3, 3]
         low, high = self._tcp_box
         return bool(np.any(tcp < low) or np.any(tcp > high))
 

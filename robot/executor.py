@@ -62,7 +62,7 @@ from robot.perception import (
 from robot.pick_planning import APPROACH, READY, object_obstacles, plan_pick
 from robot.trajectory import GRIPPER_OPEN, STAGES, ObjectMotion, Segment, TimedTrajectory
 from simify_gym.tasks import SettledScene, make_task
-from simify_scene.geometry import matrix_to_pose, pose_to_matrix
+from simify_scene.geometry import matrix_to_pose, pose_to_matrix, quat_angle
 from simify_scene.scene_format import SceneSpec
 
 SHOULDER_HEIGHT = 0.333  # m above the base: where the Panda's reach is measured from
@@ -83,9 +83,8 @@ def carried(planner: Planner, pose: np.ndarray, q_from: np.ndarray, q_to: np.nda
 
 def pose_difference(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     """How far apart two poses are: metres between their origins, degrees between their frames."""
-    ma, mb = pose_to_matrix(np.asarray(a, float)), pose_to_matrix(np.asarray(b, float))
-    cos = float(np.clip((np.trace(ma[:3, :3].T @ mb[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))
-    return float(np.linalg.norm(ma[:3, 3] - mb[:3, 3])), math.degrees(math.acos(cos))
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return float(np.linalg.norm(a[:3] - b[:3])), math.degrees(float(quat_angle(a[3:], b[3:])))
 
 
 def goal_poses(plan: dict[str, Any]) -> dict[str, np.ndarray]:
@@ -213,7 +212,6 @@ class Executor:
         self.sent: list[tuple[Segment, SegmentResult]] = []
         self._held: tuple[np.ndarray, np.ndarray] | None = None  # see _execute
         self._hold: dict[str, Any] | None = None  # see _replanned
-        self._world: dict[str, np.ndarray] = {}  # the poses the object's motion was planned in
         self._ran: ObjectMotion | None = None  # that motion, its tail as planned again
         self._arm_q, self._arm_width = READY.copy(), GRIPPER_OPEN  # the arm's joints and hand
         #: Where the executor perceives an object's pose (to plan from): the driver's pose,
@@ -386,16 +384,17 @@ class Executor:
                 name, "planning", False, found.failure, found.counts, found.seconds
             )
         else:
-            self._world, self._ran = poses, found.motion
+            self._ran = found.motion
             outcome, q = self._execute(
-                planner, found.motion, name, poses[name], found.goal, found.counts, found.seconds
+                planner, found.motion, name, poses, found.goal, found.counts, found.seconds
             )
             outcome.hold, found.motion = self._hold, self._ran
         outcome.perception_error, outcome.planning_failures = seen, found.failures
         outcome.symmetry, outcome.goal = found.symmetry, found.goal
         return outcome, found.motion, q, found.grasp
 
-    def _execute(self, planner, motion: ObjectMotion, name, pick, goal, counts, planning):
+    def _execute(self, planner, motion: ObjectMotion, name, poses, goal, counts, planning):
+        pick = poses[name]  # the motion was planned in the world of ``poses``
         results = []
         q = motion.segments[0].trajectory.qpos[0]
         release_error, offset = math.nan, None
@@ -458,7 +457,7 @@ class Executor:
                     outcome.retry = opened.ok  # the hand is open above the table again
                     return outcome, np.asarray(opened.qpos, dtype=float)
                 if self.by_looks and self._eyes.seen(name):
-                    segments = self._replanned(planner, name, pick, goal, results, segments)
+                    segments = self._replanned(planner, name, poses, goal, results, segments)
         return self._placed(name, goal, release_error, offset, failed, results, counts, planning, q)
 
     def _look_from_ready(self, planner: Planner, name: str, poses: dict, q: np.ndarray):
@@ -487,7 +486,7 @@ class Executor:
         except CameraError:  # no frame: the last look stands, and does not see it
             return q, poses
 
-    def _replanned(self, planner, name: str, pick, goal, results: list, segments: list):
+    def _replanned(self, planner, name: str, poses, goal, results: list, segments: list):
         """The segments after the lift, planned again where the look saw the object in the hand.
 
         A grasp that turned or shifted the object as the fingers closed left it elsewhere in the
@@ -501,14 +500,14 @@ class Executor:
         """
         grasped = next(r.qpos for r in results if r.segment == "grasp")
         lifted_q = np.asarray(results[-1].qpos, dtype=float)
-        planned = carried(planner, pick, grasped, lifted_q)
+        planned = carried(planner, poses[name], grasped, lifted_q)
         obj = self.scene.object(name)
         seen = nearest_equivalent(obj.visual, self._held[0], planned, seed=self.config.seed)
         moved, turned = pose_difference(seen, planned)
         self._hold = {"position_m": moved, "turn_deg": turned, "replanned": False}
         if moved <= HOLD_SHIFT_M and turned <= HOLD_TURN_DEG:
             return segments
-        obstacles, _ = object_obstacles(self.scene, self._world, skip=name)
+        obstacles, _ = object_obstacles(self.scene, poses, skip=name)
         held = HeldObject(name, tuple(obj.convex_parts), tuple(float(v) for v in seen))
         seeds = [s.trajectory.qpos[-1] for s in segments if s.name == "transfer"]
         motion = plan_place_from_hold(

@@ -55,11 +55,7 @@ class IKSolver:
 
     def fk(self, qpos) -> np.ndarray:
         """World pose ``(7,)`` of the end-effector link at joint positions ``qpos`` ``(7,)``."""
-        pin = self.world.pin
-        pin.compute_forward_kinematics(self.world.full(qpos))
-        return matrix_to_pose(
-            self.world.base_matrix @ pose_to_matrix(pin.get_link_pose(self.world.ee))
-        )
+        return matrix_to_pose(self.world.tcp_matrix(qpos))
 
     def link_poses(self, qpos, gripper_width: float | None = None) -> dict[str, np.ndarray]:
         """World pose ``(7,)`` of every link at ``qpos`` ``(7,)``, the hand opened to

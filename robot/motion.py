@@ -73,6 +73,10 @@ __all__ = [
 ]
 
 GRIPPER_TIME = 0.5  # s, a gripper-only segment's hold
+GUARD_HEIGHT = 0.02  # m above the place pose where the guarded descent begins
+OVERSHOOT = 0.01  # m below the place pose the descent is aimed, to meet the support
+DESCENT_SPEED = 0.05  # the guarded descent's speed factor
+FORCE_THRESHOLD = 10.0  # N: the contact force that stops the way down
 
 
 def concat(trajs: list[TimedTrajectory]) -> TimedTrajectory:
@@ -179,10 +183,10 @@ def plan_pick_and_place(
     held_object: HeldObject | BoxObstacle | None = None,
     held_points: np.ndarray | None = None,
     object_name: str = "object",
-    guard_height: float = 0.02,
-    overshoot: float = 0.01,
-    descent_speed: float = 0.05,
-    force_threshold: float = 10.0,
+    guard_height: float = GUARD_HEIGHT,
+    overshoot: float = OVERSHOOT,
+    descent_speed: float = DESCENT_SPEED,
+    force_threshold: float = FORCE_THRESHOLD,
     dt: float = 0.01,
     ik_seeds: Sequence[np.ndarray] = (),
     approach_force: float | None = None,
@@ -329,7 +333,11 @@ def plan_place_from_hold(
     speed: float = 0.5,
     ik_seeds: Sequence[np.ndarray] = (),
     via: np.ndarray | None = None,
-    **place: float,
+    guard_height: float = GUARD_HEIGHT,
+    overshoot: float = OVERSHOOT,
+    descent_speed: float = DESCENT_SPEED,
+    force_threshold: float = FORCE_THRESHOLD,
+    dt: float = 0.01,
 ) -> ObjectMotion | PlanningFailure:
     """The segments after the lift again, for the object where the hand truly holds it.
 
@@ -352,8 +360,11 @@ def plan_place_from_hold(
         speed: Speed factor of every segment but the descent.
         ik_seeds: More IK start configurations for the place pose.
         via: A hub configuration the transfer may detour through.
-        **place: ``guard_height``, ``overshoot``, ``descent_speed``, ``force_threshold``,
-            ``dt`` as there.
+        guard_height: Height above the place pose where the guarded descent begins (m).
+        overshoot: How far below the place pose the descent is aimed (m).
+        descent_speed: Speed factor of the guarded descent.
+        force_threshold: Contact force that stops the way down (N).
+        dt: Sample period of the trajectories (s).
 
     Returns:
         The ``transfer`` to ``retreat`` segments as a motion (its grasp pose: the TCP at
@@ -364,13 +375,10 @@ def plan_place_from_hold(
     in_tcp = np.linalg.inv(tcp) @ pose_to_matrix(np.asarray(held_object.pose, dtype=float))
     goal_m = pose_to_matrix(np.asarray(goal, dtype=float))
     place_pose = matrix_to_pose(goal_m @ np.linalg.inv(in_tcp))
-    options = {"guard_height": 0.02, "overshoot": 0.01, "descent_speed": 0.05}
-    options.update({"force_threshold": 10.0, "dt": 0.01, **place})
     job = _PickPlace(
         matrix_to_pose(tcp), place_pose, np.asarray(q_lifted, dtype=float), obstacles, lift,
-        approach, speed, held_object, None, held_object.name, options["guard_height"],
-        options["overshoot"], options["descent_speed"], options["force_threshold"],
-        options["dt"], ik_seeds, None, via,
+        approach, speed, held_object, None, held_object.name, guard_height, overshoot,
+        descent_speed, force_threshold, dt, ik_seeds, None, via,
     )  # fmt: skip
     try:
         planner.detach()

@@ -19,10 +19,9 @@ from typing import Any
 import numpy as np
 
 from simify.view.arm import TCP_LINK, panda
-from simify.view.motion import SAMPLES_PER_S
+from simify.view.motion import links_over_time, shown_samples
 from simify.view.recorder import Recorder
 from simify.view.scene_reader import SceneView
-from simify_scene.geometry import pose_to_matrix
 
 
 class LiveRecording:
@@ -78,13 +77,11 @@ class LiveRecording:
         ran = as_ran(segment, result)
         traj = None if ran is None else ran.trajectory
         if traj is not None and len(traj.times) > 1 and self._base is not None:
-            step = max(1, int(round(1.0 / (SAMPLES_PER_S * max(np.diff(traj.times).mean(), 1e-6)))))
-            keep = np.unique(np.r_[np.arange(0, len(traj.times), step), len(traj.times) - 1])
-            times = self._clock + traj.times[keep] - traj.times[0]
-            arm, base = panda(), pose_to_matrix(self._base)
-            samples = [arm.link_matrices(q, self._gripper, base) for q in traj.qpos[keep]]
-            links = {m.link for m in arm.meshes} - {TCP_LINK}
-            self.recorder.arm(times, {k: np.stack([s[k] for s in samples]) for k in links})
+            keep = shown_samples(traj.times)
+            grip = np.full(len(keep), self._gripper)
+            drawn = {m.link for m in panda().meshes} - {TCP_LINK}
+            links = links_over_time(traj.qpos[keep], grip, self._base, drawn)
+            self.recorder.arm(self._clock + traj.times[keep] - traj.times[0], links)
             self._clock += float(traj.times[-1] - traj.times[0])
         if segment.gripper is not None and result.status != "error":
             self._gripper = float(segment.gripper)  # drawn from the next segment on

@@ -37,8 +37,7 @@ def arm_motion(view: ExecutionView) -> Motion | None:
     """The arm's samples and link poses; None where nothing records its joints."""
     if view.trajectory is not None and len(view.trajectory.times) > 1:
         traj = view.trajectory
-        step = max(1, int(round(1.0 / (SAMPLES_PER_S * max(np.diff(traj.times).mean(), 1e-6)))))
-        keep = np.unique(np.r_[np.arange(0, len(traj.times), step), len(traj.times) - 1])
+        keep = shown_samples(traj.times)
         times, qpos, grip, dense = traj.times[keep], traj.qpos[keep], traj.gripper[keep], True
     else:
         frames = [k for k in view.keyframes if k.qpos is not None]
@@ -48,13 +47,29 @@ def arm_motion(view: ExecutionView) -> Motion | None:
         qpos = np.stack([k.qpos for k in frames])
         grip = np.array([np.nan if k.gripper is None else k.gripper for k in frames])
         dense = False
-    arm, base = panda(), pose_to_matrix(view.base_pose)
-    drawn = {m.link for m in arm.meshes} | {TCP_LINK}
+    drawn = {m.link for m in panda().meshes} | {TCP_LINK}
+    return Motion(times, qpos, grip, links_over_time(qpos, grip, view.base_pose, drawn), dense)
+
+
+def shown_samples(times: np.ndarray) -> np.ndarray:
+    """Indices of a dense trajectory's samples shown, :data:`SAMPLES_PER_S` a second, the
+    first and the last among them.
+    """
+    step = max(1, int(round(1.0 / (SAMPLES_PER_S * max(np.diff(times).mean(), 1e-6)))))
+    return np.unique(np.r_[np.arange(0, len(times), step), len(times) - 1])
+
+
+def links_over_time(
+    qpos: np.ndarray, gripper: np.ndarray, base_pose: np.ndarray, names
+) -> dict[str, np.ndarray]:
+    """``links[name]`` ``(T, 4, 4)``: the world poses of the links ``names`` at each of the
+    ``(T, 7)`` joint samples, the hand opened to ``gripper`` ``(T,)`` (NaN: the model's).
+    """
+    arm, base = panda(), pose_to_matrix(base_pose)
     per_sample = [
-        arm.link_matrices(q, None if np.isnan(g) else g, base) for q, g in zip(qpos, grip)
+        arm.link_matrices(q, None if np.isnan(g) else g, base) for q, g in zip(qpos, gripper)
     ]
-    links = {name: np.stack([s[name] for s in per_sample]) for name in drawn}
-    return Motion(times, qpos, grip, links, dense)
+    return {name: np.stack([s[name] for s in per_sample]) for name in names}
 
 
 def handled_interval(keyframes: list[Keyframe], name: str) -> tuple[float, float] | None:
