@@ -109,8 +109,13 @@ class Browser:
              "--remote-debugging-address=127.0.0.1", "--remote-debugging-port=0")  # fmt: skip
 
     def __init__(self):
+        chromium = shutil.which("chromium")
+        if chromium is None:
+            raise SystemExit(
+                "viewer benchmark: no `chromium` on PATH (Debian: apt-get install chromium)"
+            )
         self.profile = tempfile.mkdtemp(prefix="viewer-chromium-")
-        command = [shutil.which("chromium") or "chromium", *self.FLAGS,
+        command = [chromium, *self.FLAGS,
                    f"--window-size={WIDTH},{HEIGHT}", f"--user-data-dir={self.profile}",
                    "about:blank"]  # fmt: skip
         self.proc = subprocess.Popen(command, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL,
@@ -288,6 +293,7 @@ def main() -> None:
     parser.add_argument("--timeout", type=float, default=120.0)
     parser.add_argument("--compare-viser", action="store_true")
     args = parser.parse_args()
+    browser = Browser()  # first: without a browser nothing below can be measured
     tmp = Path(tempfile.mkdtemp(prefix="viewer-bench-"))
     job = args.job or tmp / "job"
     if not (job / "pipeline.json").is_file():
@@ -298,7 +304,7 @@ def main() -> None:
         "execution": [str(job / "execution"), "--scene", str(job / "scene")],
         "pipeline": [str(job)],
     }
-    browser, rows = Browser(), {}
+    rows = {}
     try:
         for name, target in cases.items():
             rrd = tmp / f"{name}.rrd"

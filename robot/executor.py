@@ -214,6 +214,9 @@ class Executor:
         self._hold: dict[str, Any] | None = None  # see _replanned
         self._ran: ObjectMotion | None = None  # that motion, its tail as planned again
         self._arm_q, self._arm_width = READY.copy(), GRIPPER_OPEN  # the arm's joints and hand
+        #: A dry run moves nothing, so its driver reports every object where it started: an
+        #: object placed is planned around where it was let go (as the feasibility check does).
+        self._let_go: dict[str, np.ndarray] = {}
         #: Where the executor perceives an object's pose (to plan from): the driver's pose,
         #: with the configured pose-estimate noise, or registered depth frames (the camera's,
         #: else set in run: a rendered camera's pose depends on where the arm stands).
@@ -237,7 +240,7 @@ class Executor:
         """Execute every object of the plan in order; stops at the first failed object."""
         start = time.perf_counter()
         goals = goal_poses(plan)
-        self._drop = drop_allowance(plan)
+        self._drop, self._let_go = drop_allowance(plan), {}
         base = self.base_pose if self.base_pose is not None else choose_base_pose(self.scene, goals)
         if hasattr(self.driver, "base_pose"):
             self.driver.base_pose = base
@@ -318,7 +321,8 @@ class Executor:
     def _poses(self) -> dict[str, np.ndarray]:
         if isinstance(self.perceive, RegisteredPoses):
             self.perceive.look("pick")  # a new frame before each object
-        return {o.name: self.perceive(o.name) for o in self.scene.objects}
+        poses = {o.name: self.perceive(o.name) for o in self.scene.objects}
+        return poses | self._let_go
 
     def _perception_error(self, name: str, perceived: np.ndarray) -> dict[str, float] | None:
         if not self.observes or not self.oracle or self.perceive == self.driver.object_pose:
@@ -573,6 +577,7 @@ class Executor:
                 return outcome, q
         else:
             error = math.nan
+            self._let_go[name] = np.asarray(goal, dtype=float)
         outcome = ObjectOutcome(
             name, "done", True, "", counts, planning, error, [r.to_dict() for r in results]
         )

@@ -34,12 +34,15 @@ class Feasibility:
             free / tried) and ``seconds``.
         seconds: Wall time of the check.
         base_pose: ``(7,)`` the robot base pose checked last (the one that planned, if any).
+        goal_blocked: The object that failed has no way down to its goal for any grasp
+            (:attr:`robot.pick_planning.PickPlan.goal_blocked`): no base pose plans it.
     """
 
     ok: bool
     objects: list[dict[str, Any]] = field(default_factory=list)
     seconds: float = 0.0
     base_pose: np.ndarray | None = None
+    goal_blocked: bool = False
 
     @property
     def failure(self) -> str:
@@ -91,7 +94,7 @@ def check_plan(
     checks = []
     for base in bases:
         checks.append(_check_from(scene, plan, goals, np.asarray(base, dtype=float), config))
-        if checks[-1].ok:
+        if checks[-1].ok or checks[-1].goal_blocked:  # a blocked goal is blocked from anywhere
             break
     found = checks[-1] if checks[-1].ok else checks[0]  # else: the best base pose's failure
     found.seconds = time.perf_counter() - start
@@ -112,7 +115,7 @@ def _check_from(scene, plan, goals, base: np.ndarray, config: ExecuteConfig) -> 
              "seconds": found.seconds, "symmetry": found.symmetry}
         )  # fmt: skip
         if not ok:
-            out.ok = False
+            out.ok, out.goal_blocked = False, found.goal_blocked
             break
         poses[name] = found.goal  # as if it came to rest where it was released
         q = found.motion.segments[-1].trajectory.qpos[-1]

@@ -28,11 +28,11 @@ their public names.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from robot.held_object import HeldObject
+from robot.held_object import HELD_NAME, HeldObject
 from robot.planning import (
     DEFAULT_BASE_POSE,
     GOAL_ALTERNATIVES,
@@ -114,7 +114,7 @@ def _timed(
     closer, before the segment fails.
     """
     if isinstance(path, PlanningFailure):
-        return PlanningFailure(path.reason, segment)
+        return path.as_segment(segment)
     hit = None
     for max_step in (MAX_STEP, MAX_STEP / 4):
         try:
@@ -505,6 +505,9 @@ def _place(planner: Planner, job: _PickPlace, q: np.ndarray) -> list[Segment] | 
     line = planner.plan_line(q, guard, attached=carry)
     pre = _timed(planner, line, "pre_place", job.speed, job.dt)
     if isinstance(pre, PlanningFailure):
+        if carry and pre.held_object_blocked(HELD_NAME):  # the goal itself is taken
+            reason = f"{pre.reason} (the goal puts {job.object_name} into what is there)"
+            return replace(pre, reason=reason, grasp_independent=True)
         return pre
     # guarded too: an object that slid in the hand during the transfer meets its support early
     threshold = job.force_threshold

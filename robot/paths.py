@@ -216,7 +216,8 @@ class PathPlanner:
             for q_new in subpath:
                 if check_collision and self.world.collides(q_new):
                     hits = self.world.collisions(q_new, attached=attached)
-                    return PlanningFailure(f"line collides {at}: {', '.join(hits)}")
+                    reason = f"line collides {at}: {', '.join(hits)}"
+                    return PlanningFailure(reason, collisions=tuple(hits))
             q = self.world.full(subpath[-1])
             path.extend(subpath)
         return np.asarray(path)

@@ -62,6 +62,8 @@ class PickPlan:
         goal: ``(7,)`` the release pose planned to: the plan's goal or a half-turned twin of
             it (at a failure: the one preferred).
         symmetry: ``""`` for the plan's goal, else the twin's half-turn axis.
+        goal_blocked: The held object's own way down to the goal is blocked: no grasp or
+            base pose plans it (the grasps after the first were not tried).
     """
 
     motion: ObjectMotion | None
@@ -72,6 +74,7 @@ class PickPlan:
     seconds: float = 0.0
     goal: np.ndarray | None = None
     symmetry: str = ""
+    goal_blocked: bool = False
 
 
 def object_obstacles(
@@ -148,10 +151,10 @@ def plan_pick(
     if config.symmetric_goals > 0:
         twins = equivalent_goals(goal, poses[name], half_turn_symmetries(obj))
         goals = twins[: config.symmetric_goals]
-    first = None
+    first, blocked = None, True
     for option, axis in goals:
         out = _plan_to(planner, scene, obj, poses[name], world, option, q, config, sampled.grasps)
-        if out.motion is None and out.counts[1] < FEW_FREE:
+        if out.motion is None and out.counts[1] < FEW_FREE and not out.goal_blocked:
             # a pose that leaves few grasps free (a box laid on its side on a tower) is
             # searched again with DENSER times the samples before it is given up
             out = _plan_to(
@@ -160,9 +163,10 @@ def plan_pick(
         out.goal, out.symmetry = option, axis
         if out.motion is not None:
             break
-        first = first or out
+        first, blocked = first or out, blocked and out.goal_blocked
     else:
         out = first  # the failure at the preferred goal
+        out.goal_blocked = blocked  # every twin's way down is blocked too
     out.seconds = time.perf_counter() - t0
     return out
 
@@ -244,4 +248,7 @@ def _plan_to(
             break
         out.failure = str(result)
         out.failures.append(f"{out.failure} ({time.perf_counter() - tic:.2f} s)")
+        if result.grasp_independent:  # another grasp moves the object the same way down
+            out.goal_blocked = True
+            break
     return out

@@ -41,3 +41,56 @@ def test_an_arm_too_far_away_is_not_feasible(tmp_path):
     far = base_pose(1.6, 0.0, np.pi)  # 1.6 m from the box: beyond the Panda's 0.85 m reach
     found = check_plan(scene, plan_for(scene, GOAL), base_pose=far)
     assert not found.ok and found.failure.startswith("box: ")
+
+
+def two_box_scene(tmp_path):
+    """``box`` of :func:`box_scene` and a second one, ``box_b``, 10 cm beside it."""
+    import copy
+    import json
+
+    import trimesh
+
+    from simify_scene.scene_format import load_scene
+    from simify_scene.scene_writer import write_scene_dir
+
+    spec = json.loads((box_scene(tmp_path).root / "scene.json").read_text())
+    second = copy.deepcopy(spec["objects"][0])
+    second["name"], second["initial_pose"]["p"] = "box_b", [0.1, -0.15, 0.025]
+    spec["objects"].append(second)
+    spec["name"] = "two_boxes"
+    mesh = {"box.obj": trimesh.creation.box((0.05, 0.05, 0.05))}
+    return load_scene(write_scene_dir(tmp_path / "two_boxes", spec, mesh))
+
+
+def overlapping_plan(scene):
+    """``box`` to GOAL, then ``box_b`` 3.5 cm beside it: 1.5 cm inside it."""
+    plan = plan_for(scene, GOAL)
+    inside = [GOAL[0] + 0.035, GOAL[1], GOAL[2]]
+    plan["order"] = ["box", "box_b"]
+    plan["objects"].append({"name": "box_b", "goal_pose": {"p": inside, "q": [1.0, 0, 0, 0]}})
+    return plan
+
+
+def test_a_goal_inside_an_earlier_object_fails_at_its_first_grasp_from_every_base(tmp_path):
+    scene = two_box_scene(tmp_path)
+    found = check_plan(scene, overlapping_plan(scene), base_tries=3)
+    assert not found.ok and found.goal_blocked
+    first, second = found.objects
+    assert first["ok"] and not second["ok"]
+    assert second["reason"].startswith("planning (pre_place): line collides")
+    assert "the goal puts box_b into what is there" in second["reason"]
+    sampled, free, tried = second["grasps"]
+    assert free > 8 and tried == 1  # no other grasp is tried: none moves the box another way
+
+
+def test_a_dry_run_plans_around_the_objects_where_it_let_them_go(tmp_path):
+    """The dry-run driver reports every object where it started; the executor plans the second
+    box around the first at its goal (else the second goal looks free, and "placed").
+    """
+    scene = two_box_scene(tmp_path)
+    driver = make_driver("dry-run", path=tmp_path / "traj.json")
+    report = Executor(scene, driver, log=None).run(overlapping_plan(scene))
+    first, second = report.objects
+    assert first.ok and driver.object_pose("box")[1] == -0.15  # the driver moved nothing
+    assert not second.ok and second.stage == "planning"
+    assert "the goal puts box_b into what is there" in second.reason
