@@ -7,8 +7,10 @@ search; a simulated execution with pictures) is made in ``--job`` unless it is t
 Then ``simify view`` is started on each of its folders (the scene, the search and the execution
 with ``--scene``, the whole job), and headless Chromium (Debian's ``chromium``, WebGL in
 software through SwiftShader) opens the page through the DevTools protocol and takes a
-screenshot every second until the 3D view holds the objects' colours. Measured per folder:
-seconds from the command's start to the page served (HTTP 200) and to the scene drawn, the
+screenshot every quarter second until the 3D view holds the objects' colours and stops
+changing. Measured per folder: seconds from the command's start to the page served (HTTP 200),
+to the scene drawn (``drawn_s``: the first of two alike screenshots with the objects' colours)
+and to the second of them (``settled_s``), the
 size of the recording (``--save``), and the screenshot's checks (distinct colours and the
 share of saturated pixels in the 3D view: a blank or grey view has almost none).
 ``--compare-viser`` times the same scene shown with viser (if installed): the measurement
@@ -21,6 +23,7 @@ import argparse
 import base64
 import io
 import json
+import math
 import os
 import re
 import shutil
@@ -208,14 +211,18 @@ def measure(browser: Browser, argv: list[str], port: int, shot: Path, timeout: f
             line = proc.stdout.readline()
         url = re.search(r"(http://127\.0\.0\.1:\S+)", line).group(1)
         browser.call("Page.navigate", url=url)
-        checks, image, previous = {}, None, None
+        checks, image, previous, shot_at, seconds = {}, None, None, [], math.nan
         while time.monotonic() - start < timeout:
-            time.sleep(1.0)
+            time.sleep(0.25)
             previous, image = image, browser.screenshot()
             checks = canvas_checks(image)
+            shot_at.append(time.monotonic() - start)
             if drawn(checks) and settled(previous, image):
+                # drawn when the first of the two alike screenshots was taken (a busy page
+                # answers a screenshot late: seconds apart while the viewer starts)
+                seconds = shot_at[-2]
                 break
-        seconds = time.monotonic() - start
+        settled_s = time.monotonic() - start
         time.sleep(2.0)  # a last frame with everything streamed in
         image = browser.screenshot()
         checks = canvas_checks(image)
@@ -224,6 +231,7 @@ def measure(browser: Browser, argv: list[str], port: int, shot: Path, timeout: f
         return {
             "served_s": round(served, 2),
             "drawn_s": round(seconds, 2),
+            "settled_s": round(settled_s, 2),
             "load_1min": load,
             "drawn": drawn(checks),
             **checks,
@@ -321,11 +329,13 @@ def main() -> None:
     finally:
         browser.close()
     placed = json.loads((job / "execution" / "execution.json").read_text())["objects"]
-    print("\n| folder | served (s) | drawn (s) | recording (MB) | colours | saturated |")
-    print("|---|---:|---:|---:|---:|---:|")
+    print("\n| folder | served (s) | drawn (s) | settled (s) | recording (MB) | colours |"
+          " saturated |")  # fmt: skip
+    print("|---|---:|---:|---:|---:|---:|---:|")
     for name, r in rows.items():
-        print(f"| {name} | {r['served_s']} | {r['drawn_s']} | {r.get('recording_mb', '–')} |"
-              f" {r['distinct_colours']} | {r['saturated_share']} |")  # fmt: skip
+        print(f"| {name} | {r['served_s']} | {r['drawn_s']} | {r['settled_s']} |"
+              f" {r.get('recording_mb', '–')} | {r['distinct_colours']} |"
+              f" {r['saturated_share']} |")  # fmt: skip
     data = {"machine": f"{os.cpu_count()} cores", "browser": "chromium headless, SwiftShader",
             "objects_executed": len(placed), "rows": rows}  # fmt: skip
     args.out.parent.mkdir(parents=True, exist_ok=True)

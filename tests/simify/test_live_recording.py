@@ -29,7 +29,11 @@ def box_plan(tmp_path_factory) -> Path:
 
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")  # the file is not finished yet
 def test_an_execution_is_recorded_segment_by_segment_as_it_runs(box_plan, tmp_path):
-    """Each segment's arm motion is in the file once the driver ran it, before the next runs."""
+    """Each segment's arm motion is in the file once the driver ran it, before the next runs,
+    and (``--watch``) the web viewer is served meanwhile.
+    """
+    import urllib.request
+
     from robot.drivers.sim import SimDriver
     from robot.executor import Executor
     from simify.view.live import LiveRecording
@@ -38,7 +42,8 @@ def test_an_execution_is_recorded_segment_by_segment_as_it_runs(box_plan, tmp_pa
 
     plan = load_plan(box_plan)
     scene = load_scene(plan["scene"]["path"])
-    live = LiveRecording(tmp_path / "live.rrd", "execution")
+    live = LiveRecording(tmp_path / "live.rrd", "execution", watch_port=0)
+    assert live.url.startswith("http://127.0.0.1:") and "url=rerun+http://127.0.0.1:" in live.url
     seen: list[tuple[str, int]] = []
 
     class Watched(SimDriver):
@@ -49,6 +54,8 @@ def test_an_execution_is_recorded_segment_by_segment_as_it_runs(box_plan, tmp_pa
                 rows = timed(got["/execution/world/arm/panda_hand"], "Transform3D:translation")
                 lines = timed(got["/execution/log"], "TextLog:text")
                 seen.append(([line[0] for line in lines], len(rows)))
+                page = urllib.request.urlopen(live.url, timeout=10).read().decode()
+                assert "<html" in page.lower()  # a browser opening it now gets the viewer
             return super().execute(segment)
 
     report = Executor(scene, Watched(), log=None, watch=live).run(plan)
