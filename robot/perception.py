@@ -30,7 +30,7 @@ from real2sim.registration import register
 from real2sim.segmentation import make_segmenter
 from robot.camera_sources import Camera, RenderedCamera
 from robot.cameras import SimCamera
-from robot.segment_assignment import MIN_POINTS, assign_segments, distance_to
+from robot.segment_assignment import MIN_POINTS, assign_segments, distance_to, floating
 from robot.self_filter import without_arm
 from simify_scene.geometry import (
     matrix_to_pose,
@@ -50,6 +50,8 @@ REFIT_RMSE = 0.002
 #: Where an object's pixels come from: the renderer's instance ids, or the segmenter's masks.
 MASKS = ("renderer", "segmenter")
 TABLE_CLEARANCE = 0.002  # m: points lower above the table top cannot be told from it
+#: The executor's looks with an object in the hand (in the air, held: not fallen).
+HOLDING = ("lift", "place")
 
 
 def plan_noise(plan: dict[str, Any]) -> tuple[float, float]:
@@ -247,9 +249,11 @@ class RegisteredPoses:
             return
         self._segments = len(found.objects)
         low = self.scene.table.top_z + TABLE_CLEARANCE
+        # an object believed in the air is refound anywhere, but not while one is in the hand
+        table = None if self._purpose in HOLDING else self.scene.table.top_z
         clouds = [frame.points_world(o.masks[0]) for o in found.objects]
         clouds = [c[c[:, 2] > low] for c in clouds]
-        self._points, self._sources = assign_segments(clouds, self._placed())
+        self._points, self._sources = assign_segments(clouds, self._placed(), table)
         split = [n for n, source in self._sources.items() if source == "split"]
         if split:
             # A tower's segment is split by where its objects were believed to be; split it
@@ -258,7 +262,11 @@ class RegisteredPoses:
             # again from there, 0.1 mm).
             for name in split:
                 self._prior[name] = self._fit(name, self._points[name])[0]
-            self._points, self._sources = assign_segments(clouds, self._placed())
+            self._points, self._sources = assign_segments(clouds, self._placed(), table)
+        if table is not None:  # in the air and seen nowhere: it fell; believed below, not aloft
+            for name, height in floating(self._placed(), table).items():
+                if len(self._points.get(name, ())) < MIN_POINTS:
+                    self._prior[name] = self._prior[name] - [0, 0, height, 0, 0, 0, 0]
 
     def _placed(self) -> dict[str, trimesh.Trimesh]:
         """Every object's mesh where it is believed to be (its last estimate or expectation)."""

@@ -20,13 +20,18 @@ SEGMENT_GATE = 0.03  # m: a point farther than this from every object's surface 
 # m: an object seen nowhere takes an unclaimed segment this close to where its surface was
 # believed to be (its nearest point: a knocked object may have rolled farther than its size)
 REFIND_RADIUS = 0.10
+# m: an object believed this far above whatever is under it cannot be there at rest (an object
+# dropped from the hand is expected at its release pose, in the air, until a look finds it)
+FLOAT_GAP = 0.02
 # An object nearest to at least this share of a segment's gated points holds part of it: one
 # holder takes the segment whole, several (a tower seen as one segment) split it point by point.
 HOLDER_SHARE = 0.2
 
 
 def assign_segments(
-    clouds: Sequence[np.ndarray], surfaces: dict[str, trimesh.Trimesh]
+    clouds: Sequence[np.ndarray],
+    surfaces: dict[str, trimesh.Trimesh],
+    table_z: float | None = None,
 ) -> tuple[dict[str, np.ndarray], dict[str, str]]:
     """Give a segmenter's segments to the objects whose surfaces they lie on.
 
@@ -36,11 +41,14 @@ def assign_segments(
     to it whole; one that several hold (a tower seen as one segment) is split point by point
     among them, each point to the nearest; one within the gate of nothing stays unclaimed.
     Then an object with fewer than :data:`MIN_POINTS` points takes the unclaimed segment
-    nearest its surface, within :data:`REFIND_RADIUS` (it fell, or was knocked).
+    nearest its surface, within :data:`REFIND_RADIUS` (it fell, or was knocked); one believed
+    in the air (:func:`floating`) at any distance, once the others have taken theirs (it fell
+    from where the hand let it go: a drop bounces off its target).
 
     Args:
         clouds: One ``(P, 3)`` world-point cloud per segment.
         surfaces: Per object, its mesh in the world where it is believed to be.
+        table_z: The table top (world z); None: no object counts as in the air.
 
     Returns:
         Per object its points (``(0, 3)`` for none), and how it got them: ``"segment"``,
@@ -64,8 +72,27 @@ def assign_segments(
             parts[names[j]].append(cloud[owners == j])
             sources[names[j]] = "split" if split or sources[names[j]] == "split" else "segment"
     points = {n: np.concatenate(p) if p else np.empty((0, 3)) for n, p in parts.items()}
-    _refind(points, sources, unclaimed, names)
+    aloft = set(floating(surfaces, table_z)) if table_z is not None else set()
+    _refind(points, sources, unclaimed, names, aloft)
     return points, sources
+
+
+def floating(surfaces: dict[str, trimesh.Trimesh], table_z: float) -> dict[str, float]:
+    """The objects believed more than :data:`FLOAT_GAP` above whatever is under them (the
+    table top, or the top of another object whose bounds overlap theirs in x and y), each with
+    how far it is above that (m).
+    """
+    bounds = {n: m.bounds for n, m in surfaces.items()}
+    out = {}
+    for name, ((x0, y0, bottom), (x1, y1, _)) in bounds.items():
+        support = table_z
+        for other, ((a0, b0, _), (a1, b1, top)) in bounds.items():
+            overlaps = a0 < x1 and x0 < a1 and b0 < y1 and y0 < b1
+            if other != name and overlaps and top <= bottom + FLOAT_GAP:
+                support = max(support, top)
+        if bottom - support > FLOAT_GAP:
+            out[name] = float(bottom - support)
+    return out
 
 
 def distance_to(mesh: trimesh.Trimesh) -> Callable[[np.ndarray], np.ndarray]:
@@ -103,17 +130,21 @@ def _owners(distance: np.ndarray) -> np.ndarray | None:
     return owners
 
 
-def _refind(points: dict, sources: dict, unclaimed: list, names: list[str]) -> None:
-    """Objects seen nowhere take the nearest unclaimed segments within the radius, greedily."""
+def _refind(
+    points: dict, sources: dict, unclaimed: list, names: list[str], aloft: set[str]
+) -> None:
+    """Objects seen nowhere take the nearest unclaimed segments within the radius, greedily;
+    those in ``aloft`` at any distance, after the rest.
+    """
     wanting = [j for j, n in enumerate(names) if len(points[n]) < MIN_POINTS]
     options = sorted(
-        (float(gaps[j]), k, j)
+        (names[j] in aloft, float(gaps[j]), k, j)
         for k, (_, gaps) in enumerate(unclaimed)
         for j in wanting
-        if gaps[j] <= REFIND_RADIUS
+        if gaps[j] <= REFIND_RADIUS or names[j] in aloft
     )
     taken: set[int] = set()
-    for _, k, j in options:
+    for _, _, k, j in options:
         if k in taken or sources[names[j]] == "refound":
             continue
         points[names[j]], sources[names[j]] = unclaimed[k][0], "refound"

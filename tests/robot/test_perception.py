@@ -126,6 +126,35 @@ def test_an_object_out_of_view_keeps_its_last_estimate(stacking):
     assert np.allclose(perceive("tape_roll"), truth["tape_roll"])
 
 
+def test_an_object_believed_in_the_air_is_refound_where_it_fell(stacking):
+    """A drop: the executor expects the object at its release pose, 40 cm up and 25 cm from
+    where it came to rest (it bounced off its target); the look before the next pick finds it
+    on the table instead of keeping it in the air, where the planner would avoid a phantom.
+    """
+    scene = stacking
+    truth = {o.name: o.initial_pose.as_array() for o in scene.objects}
+    perceive = _registered(scene, truth, "segmenter", depth_noise=None)
+    perceive.look()
+    aloft = truth["camera_box"] + [0.25, 0.0, 0.4, 0, 0, 0, 0]
+    perceive.expect("camera_box", aloft)
+    perceive.look("lift")  # with an object in the hand, one in the air may be held: kept
+    assert np.array_equal(perceive("camera_box"), aloft)
+    perceive.expect("camera_box", aloft)
+    perceive.look("pick")
+    found = perceive("camera_box")
+    assert perceive.looks[-1]["source"] == "refound"
+    assert np.linalg.norm(found[:3] - truth["camera_box"][:3]) < 0.005
+    box = scene.object("camera_box").visual
+    assert pose_surface_error(box, found, truth["camera_box"]) < 0.003
+    # fallen out of every look: believed where it would rest under the release, not aloft
+    truth["camera_box"] = truth["camera_box"] + [5.0, 0, 0, 0, 0, 0, 0]
+    perceive.expect("camera_box", aloft)
+    perceive.look("pick")
+    lowered = perceive("camera_box")
+    assert not perceive.seen("camera_box")
+    np.testing.assert_allclose(lowered, aloft - [0, 0, 0.4, 0, 0, 0, 0], atol=1e-6)
+
+
 def test_execute_config_refuses_unknown_perception():
     with pytest.raises(ValueError, match="valid: exact, registered, segmented"):
         ExecuteConfig(perception="lidar")
