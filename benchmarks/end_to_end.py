@@ -227,7 +227,7 @@ def _execution(plan, pairing, seed: int) -> dict:
     out["objects"] = [
         {"name": o["name"], "stage": o["stage"], "ok": o["ok"], "reason": o["reason"],
          "perception_error": o["perception_error"], "release_offset_m": o["release_offset_m"],
-         "hold": o.get("hold")}
+         "hold": o["hold"]}
         for o in data["objects"]
     ]  # fmt: skip
     out["seconds"] = round(time.perf_counter() - start, 1)

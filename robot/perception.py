@@ -249,11 +249,9 @@ class RegisteredPoses:
             return
         self._segments = len(found.objects)
         low = self.scene.table.top_z + TABLE_CLEARANCE
-        # an object believed in the air is refound anywhere, but not while one is in the hand
-        table = None if self._purpose in HOLDING else self.scene.table.top_z
         clouds = [frame.points_world(o.masks[0]) for o in found.objects]
         clouds = [c[c[:, 2] > low] for c in clouds]
-        self._points, self._sources = assign_segments(clouds, self._placed(), table)
+        aloft = self._assign(clouds)
         split = [n for n, source in self._sources.items() if source == "split"]
         if split:
             # A tower's segment is split by where its objects were believed to be; split it
@@ -262,11 +260,20 @@ class RegisteredPoses:
             # again from there, 0.1 mm).
             for name in split:
                 self._prior[name] = self._fit(name, self._points[name])[0]
-            self._points, self._sources = assign_segments(clouds, self._placed(), table)
-        if table is not None:  # in the air and seen nowhere: it fell; believed below, not aloft
-            for name, height in floating(self._placed(), table).items():
-                if len(self._points.get(name, ())) < MIN_POINTS:
-                    self._prior[name] = self._prior[name] - [0, 0, height, 0, 0, 0, 0]
+            aloft = self._assign(clouds)
+        for name, height in aloft.items():  # in the air and seen nowhere: it fell
+            if len(self._points.get(name, ())) < MIN_POINTS:
+                self._prior[name] = self._prior[name] - [0, 0, height, 0, 0, 0, 0]
+
+    def _assign(self, clouds: list[np.ndarray]) -> dict[str, float]:
+        """:func:`assign_segments` of ``clouds`` to the objects where they are believed to be;
+        returns those believed in the air (:func:`floating`), none while one is in the hand.
+        """
+        placed = self._placed()
+        held = self._purpose in HOLDING  # an object in the air there may be the one held
+        aloft = {} if held else floating(placed, self.scene.table.top_z)
+        self._points, self._sources = assign_segments(clouds, placed, aloft)
+        return aloft
 
     def _placed(self) -> dict[str, trimesh.Trimesh]:
         """Every object's mesh where it is believed to be (its last estimate or expectation)."""

@@ -9,7 +9,7 @@ its last estimate, exactly (open3d's distance to the triangles), and handed out 
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 
 import numpy as np
 import open3d as o3d
@@ -31,7 +31,7 @@ HOLDER_SHARE = 0.2
 def assign_segments(
     clouds: Sequence[np.ndarray],
     surfaces: dict[str, trimesh.Trimesh],
-    table_z: float | None = None,
+    aloft: Collection[str] = (),
 ) -> tuple[dict[str, np.ndarray], dict[str, str]]:
     """Give a segmenter's segments to the objects whose surfaces they lie on.
 
@@ -41,14 +41,14 @@ def assign_segments(
     to it whole; one that several hold (a tower seen as one segment) is split point by point
     among them, each point to the nearest; one within the gate of nothing stays unclaimed.
     Then an object with fewer than :data:`MIN_POINTS` points takes the unclaimed segment
-    nearest its surface, within :data:`REFIND_RADIUS` (it fell, or was knocked); one believed
-    in the air (:func:`floating`) at any distance, once the others have taken theirs (it fell
+    nearest its surface, within :data:`REFIND_RADIUS` (it fell, or was knocked); one of
+    ``aloft`` at any distance, once the others have taken theirs (believed in the air, it fell
     from where the hand let it go: a drop bounces off its target).
 
     Args:
         clouds: One ``(P, 3)`` world-point cloud per segment.
         surfaces: Per object, its mesh in the world where it is believed to be.
-        table_z: The table top (world z); None: no object counts as in the air.
+        aloft: Objects believed in the air (:func:`floating` of ``surfaces``).
 
     Returns:
         Per object its points (``(0, 3)`` for none), and how it got them: ``"segment"``,
@@ -72,8 +72,7 @@ def assign_segments(
             parts[names[j]].append(cloud[owners == j])
             sources[names[j]] = "split" if split or sources[names[j]] == "split" else "segment"
     points = {n: np.concatenate(p) if p else np.empty((0, 3)) for n, p in parts.items()}
-    aloft = set(floating(surfaces, table_z)) if table_z is not None else set()
-    _refind(points, sources, unclaimed, names, aloft)
+    _refind(points, sources, unclaimed, names, set(aloft))
     return points, sources
 
 
