@@ -58,7 +58,9 @@ RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def make_env(task: str, num_envs: int, workers: int):
-    """The unwrapped batched env of a task, with its search config's height mode and gaps."""
+    """The unwrapped batched env of a task, with its search config's height mode, gaps and
+    penetration tolerance.
+    """
     config = search_config(TASKS[task])
     return gym.make(
         TASKS[task],
@@ -66,6 +68,7 @@ def make_env(task: str, num_envs: int, workers: int):
         num_workers=workers,
         height_mode=config.height_mode,
         drop_gap=config.drop_gap,
+        max_penetration=config.max_penetration,
     ).unwrapped
 
 

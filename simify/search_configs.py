@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-from simify_scene.plan_format import DEFAULT_DROP_GAP
+from simify_scene.plan_format import DEFAULT_DROP_GAP, DEFAULT_MAX_PENETRATION
 from simify_scene.registry import Registry
 
 
@@ -23,6 +23,8 @@ class SearchConfig:
         height_mode: The env's z encoding, ``"absolute"`` (the paper's) or ``"drop"`` (a gap
             above the surface under the object, resolved at placement time).
         drop_gap: ``(low, high)`` range of that gap (m), with ``height_mode="drop"``.
+        max_penetration: Deepest a noisy placement may start inside the table or a body
+            already placed (m) before its rollout fails; None: no check.
         validation_candidates: Final candidates re-evaluated by the validation stage.
         validation_repeats: Noisy rollouts per candidate of a one-round validation; the
             rounds share its budget, ``validation_candidates * validation_repeats``.
@@ -35,6 +37,7 @@ class SearchConfig:
     generations: int = 16
     height_mode: str = "absolute"
     drop_gap: tuple[float, float] = DEFAULT_DROP_GAP
+    max_penetration: float | None = DEFAULT_MAX_PENETRATION
     # 128 x 32 in 4 rounds (128 x 8, 32 x 32, 8 x 128, 2 x 512) instead of the paper's one round
     # of 32 x 128, the same 4096 rollouts: 79.3 / 82.1 / 94.6 vs 78.8 / 79.5 / 93.4 % task
     # score on Stacking / Cantilever / Dominoes (5 seeds, the same searches). The pool's
@@ -55,6 +58,13 @@ class SearchConfig:
 #: single rollouts cannot tell it apart from the noise: the search chose 4-5 cm gaps that cost
 #: a hand-built tower 3 points.
 RELEASE_GAP = (0.002, 0.005)
+
+#: Penetration tolerance of Dominoes (m). Its objects are dropped onto the target, never
+#: rested on it, so no goal needs to start inside another body; with the default 2 cm the
+#: search found goals 2.3-2.9 cm inside a YCB target, pushes PhysX resolves by shoving the
+#: target and no arm can place (the executor refuses them). The built-in search scores 95.7 and
+#: 95.2 % at 5 mm against 94.1 and 94.9 % at 2 cm (seeds 0 and 1, the main job's command).
+DOMINOES_PENETRATION = 0.005
 
 #: Configs of the built-in tasks by env id; any other id (``Simify-Scene``) gets
 #: ``SearchConfig()``.
@@ -93,10 +103,11 @@ SEARCH_CONFIGS.register(
     "Simify-Dominoes",
     SearchConfig(
         generations=48,
+        max_penetration=DOMINOES_PENETRATION,
         why=(
             "48 generations instead of 16 score 96.8 +- 0.9 vs 94.7 +- 2.3 % (5 seeds; 32 "
             "generations: 96.0 +- 1.0) in about 60 s on 2 cores, inside the main job's "
-            "3 minutes"
+            "3 minutes; penetration tolerance below"
         ),
     ),
 )

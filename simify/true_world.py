@@ -20,7 +20,7 @@ import numpy as np
 from simify.envs import make_env
 from simify_gym.codec import Arrangement, ArrangementCodec
 from simify_scene.correspondence import SceneCorrespondence
-from simify_scene.plan_format import plan_drop_gap
+from simify_scene.plan_format import plan_drop_gap, plan_max_penetration
 
 
 def world_goals(plan: dict[str, Any], pairing: SceneCorrespondence) -> tuple[list[str], np.ndarray]:
@@ -81,6 +81,7 @@ def score_in_world(
     env = make_env(
         "Simify-Scene", str(truth_dir), num_envs=min(num_envs, repeats), num_workers=num_workers,
         height_mode=plan["height_mode"], drop_gap=plan_drop_gap(plan),
+        max_penetration=plan_max_penetration(plan),
         placement_noise=float(noise["position_std"]), rotation_noise=float(noise["rotation_std"]),
     )  # fmt: skip
     try:

@@ -14,7 +14,7 @@ from typing import Any
 
 from simify_gym.codec import HEIGHT_MODES
 from simify_gym.rollout import SettleConfig
-from simify_scene.plan_format import DEFAULT_DROP_GAP, check_drop_gap
+from simify_scene.plan_format import DEFAULT_DROP_GAP, DEFAULT_MAX_PENETRATION, check_drop_gap
 
 
 @dataclass(frozen=True)
@@ -57,7 +57,7 @@ class EnvConfig:
     height_mode: str = "absolute"
     drop_gap: tuple[float, float] = DEFAULT_DROP_GAP
     sim_freq: int = 60
-    max_penetration: float | None = 0.02
+    max_penetration: float | None = DEFAULT_MAX_PENETRATION
     sim_config: dict = field(default_factory=dict)
 
     def __post_init__(self):

@@ -92,6 +92,7 @@ def make_plan(
         "seed": None if seed is None else int(seed),
         "timings": {k: float(v) for k, v in timings.items()},
         "height_mode": env.height_mode,
+        "max_penetration": env.max_penetration,
         "action": [float(v) for v in np.clip(_as_numpy(action).reshape(-1), -1.0, 1.0)],
         "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }

@@ -29,6 +29,9 @@ UNNAMED = "<plan>"  # the "file" of a plan that only lives in memory
 #: ``(low, high)`` range of a drop gap (m) unless an env or search config names its own. Plans
 #: that do not record their range were searched with this one, so it stays as it is.
 DEFAULT_DROP_GAP = (0.002, 0.05)
+#: Deepest a placement may start inside the table or a body already placed (m) unless an env
+#: or search config names its own. Plans that do not record theirs were searched with it.
+DEFAULT_MAX_PENETRATION = 0.02
 
 
 class PlanError(FileFieldError):
@@ -206,3 +209,12 @@ def plan_drop_gap(plan: dict[str, Any]) -> tuple[float, float]:
     Plans written before the range was recorded were all searched with the default.
     """
     return tuple(float(v) for v in plan.get("drop_gap", DEFAULT_DROP_GAP))
+
+
+def plan_max_penetration(plan: dict[str, Any]) -> float | None:
+    """The penetration tolerance (m; None: no check) a plan was searched and validated with.
+
+    Plans written before the tolerance was recorded were all searched with the default.
+    """
+    value = plan.get("max_penetration", DEFAULT_MAX_PENETRATION)
+    return None if value is None else float(value)

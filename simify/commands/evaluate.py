@@ -43,7 +43,13 @@ def cmd_evaluate(args) -> int:
     """Score a plan over noisy rollouts, rescaled to a task score in %."""
     import optim
     from simify_gym.plans import plan_to_action
-    from simify_scene.plan_format import PlanError, check_plan_scene, load_plan, plan_drop_gap
+    from simify_scene.plan_format import (
+        PlanError,
+        check_plan_scene,
+        load_plan,
+        plan_drop_gap,
+        plan_max_penetration,
+    )
 
     if args.repeats <= 0 or args.num_envs <= 0:
         raise SystemExit("simify: --repeats and --num-envs must be positive")
@@ -76,6 +82,7 @@ def cmd_evaluate(args) -> int:
         # absolute goal poses.
         height_mode="drop" if plan["height_mode"] == "drop" and "action" in plan else "absolute",
         drop_gap=plan_drop_gap(plan),
+        max_penetration=plan_max_penetration(plan),  # the validation's, for a like score
         **noise,
     )
     try:
@@ -100,6 +107,7 @@ def cmd_evaluate(args) -> int:
         "reward_std": float(np.nanstd(rewards)),
         "expected_task_score": plan["expected"]["task_score_mean"],
         "height_mode": env.height_mode,
+        "max_penetration": env.max_penetration,
         "placement_noise": {
             "position_std": env.placement_noise,
             "rotation_std": env.rotation_noise,

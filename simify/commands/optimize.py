@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import json
+import math
 import os
 import sys
 import time
@@ -151,6 +152,28 @@ def _add_encoding_arguments(opt) -> None:
         help="range of the drop gap above the surface below (m), with --height-mode drop"
         f" ({_defaults('drop_gap')})",
     )
+    opt.add_argument(
+        "--max-penetration",
+        default=None,
+        metavar="M",
+        help="fail a rollout whose noisy placement starts deeper than M metres inside the table"
+        f" or a placed body; 'off': no check ({_defaults('max_penetration')})",
+    )
+
+
+def _max_penetration(text: str | None, default: float | None) -> float | None:
+    """``--max-penetration M|off`` (m), or the task config's where the flag is left out."""
+    if text is None:
+        return default
+    if text.strip().lower() == "off":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not value >= 0:  # NaN too
+        raise SystemExit(f"simify: --max-penetration must be metres >= 0 or 'off', got {text!r}")
+    return value
 
 
 def _drop_gap(text: str | None, default: tuple[float, float]) -> tuple[float, float]:
@@ -192,6 +215,7 @@ def _evaluator(args, env):
         num_workers=processes(args.processes, args.sim_backend, default=1),
         height_mode=args.height_mode,
         drop_gap=args.drop_gap,
+        max_penetration=args.max_penetration,
     )
     evaluator = RayEvaluator(factory, workers, num_cpus_per_worker=1)
     try:
@@ -246,6 +270,7 @@ def cmd_optimize(args) -> int:
         if getattr(args, key) is None:
             setattr(args, key, getattr(config, key))
     args.drop_gap = _drop_gap(args.drop_gap, config.drop_gap)
+    args.max_penetration = _max_penetration(args.max_penetration, config.max_penetration)
     if min(args.validation_candidates, args.validation_repeats, args.validation_rounds) < 1:
         raise SystemExit(
             "simify: --validation-candidates, --validation-repeats and --validation-rounds"
@@ -290,6 +315,7 @@ def cmd_optimize(args) -> int:
                 num_workers=1 if on_ray else processes(args.processes, args.sim_backend),
                 height_mode=args.height_mode,
                 drop_gap=args.drop_gap,
+                max_penetration=args.max_penetration,
             )
             stack.callback(env.close)
             evaluator = stack.enter_context(_evaluator(args, env))

@@ -78,6 +78,8 @@ def test_optimize_then_evaluate_end_to_end(tmp_path, capsys):
     summary = json.loads(result.read_text())
     assert summary["repeats"] == 16 and 0 <= summary["task_score_mean"] <= 100
     assert summary["placement_noise"] == {"position_std": 0.01, "rotation_std": 0.02}
+    # the validation's penetration tolerance, recorded in the plan and scored with again
+    assert plan["max_penetration"] == summary["max_penetration"] == 0.02
     # Resume a finished run: it re-validates and writes the plan again.
     assert main([*args, "--resume"]) == 0
     # ... but not in another height encoding: its population would decode differently.
@@ -123,6 +125,14 @@ def test_optimize_takes_the_task_config_and_evaluate_replays_a_drop_plan(tmp_pat
     assert json.loads((wide / "plan.json").read_text())["drop_gap"] == [0.001, 0.08]
     evaluate[1] = str(wide / "plan.json")
     assert main([*evaluate, "--processes", "1"]) == 0
+    # Another penetration tolerance, or none: recorded, and evaluate scores with the same.
+    for flag, tolerance in (("0.004", 0.004), ("off", None)):
+        tight = tmp_path / f"pen_{flag}"
+        assert main([*args, "--max-penetration", flag, "--out", str(tight), "--quiet"]) == 0
+        assert json.loads((tight / "plan.json").read_text())["max_penetration"] == tolerance
+        evaluate[1] = str(tight / "plan.json")
+        assert main([*evaluate, "--processes", "1", "--out", str(result)]) == 0
+        assert json.loads(result.read_text())["max_penetration"] == tolerance
 
 
 def test_optimize_rejects_bad_budgets_and_optimizers(tmp_path):
@@ -141,6 +151,9 @@ def test_optimize_rejects_bad_budgets_and_optimizers(tmp_path):
     ):
         with pytest.raises(SystemExit, match=f"--drop-gap must .*{message}"):
             main([*base, "--drop-gap", bad])
+    for bad in ("5mm", "-0.01", "nan"):
+        with pytest.raises(SystemExit, match="--max-penetration must be metres >= 0 or 'off'"):
+            main([*base, "--max-penetration", bad])
     assert not (tmp_path / "x").exists()
 
 
