@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import itertools
 import logging
+import re
 import time
 from pathlib import Path
 from typing import Any
@@ -352,16 +353,32 @@ class SimDriver(Driver):
         """Net contact force (N, world frame) on the hand and fingers from everything else."""
         px = self._require().scene.px
         total = np.zeros(3)
-        for contact in px.get_contacts():
-            b0, b1 = (id(b) for b in contact.bodies)
-            sign = 0.0
-            if b0 in self._grip_bodies and b1 not in self._robot_bodies:
-                sign = 1.0  # the impulse acts on the first body
-            elif b1 in self._grip_bodies and b0 not in self._robot_bodies:
-                sign = -1.0
-            if sign:
-                total += sign * np.sum([p.impulse for p in contact.points], axis=0)
+        for sign, impulse, _ in self._grip_contacts():
+            total += sign * impulse
         return total / px.timestep
+
+    def touching(self) -> list[str]:
+        """What pushes on the hand and fingers now: the bodies' names (objects, the table)."""
+        names = {
+            re.sub(r"^scene-\d+_", "", other.entity.name)  # ManiSkill's sub-scene prefix
+            for _, impulse, other in self._grip_contacts()
+            if np.linalg.norm(impulse) > 0
+        }
+        return sorted(names)
+
+    def _grip_contacts(self):
+        """``(sign, impulse, other body)`` of each contact of the hand or a finger with a body
+        that is not the arm's; the impulse, times the sign, acts on the hand.
+        """
+        for contact in self._require().scene.px.get_contacts():
+            b0, b1 = contact.bodies
+            if id(b0) in self._grip_bodies and id(b1) not in self._robot_bodies:
+                sign, other = 1.0, b1  # the impulse acts on the first body
+            elif id(b1) in self._grip_bodies and id(b0) not in self._robot_bodies:
+                sign, other = -1.0, b0
+            else:
+                continue
+            yield sign, np.sum([p.impulse for p in contact.points], axis=0), other
 
     def snapshots(self) -> list[Snapshot]:
         """Snapshots so far: the start, every segment's end (labelled), and periodic ones.
@@ -445,9 +462,10 @@ class SimDriver(Driver):
                 force = float(np.linalg.norm(self.contact_force() - baseline))
                 max_force = max(max_force, force)
                 if segment.guarded and force > segment.force_threshold:
+                    touched = _on(self.touching())  # before the hold lets go of them
                     self.hold()
                     progress = min(1.0, (k + 1) * self.dt / max(traj.duration, 1e-9))
-                    reason = f"contact: {force:.1f} N > {segment.force_threshold:.1f} N"
+                    reason = f"contact: {force:.1f} N > {segment.force_threshold:.1f} N ({touched})"
                     return self._result(segment, "stopped", max_force, reason, elapsed, progress)
             error = np.abs(self.qpos() - target)
             if error.max() > self.reach_tolerance:
@@ -517,3 +535,8 @@ class SimDriver(Driver):
     def steps_per_second(self) -> float:
         """Control steps per wall-clock second so far (``sim_freq / control_freq`` physics each)."""
         return self.steps / self.step_seconds if self.step_seconds else 0.0
+
+
+def _on(names: list[str]) -> str:
+    """Where a guarded stop pushed, for its reason: ``"on the table, object_1"``."""
+    return "on " + ", ".join(names) if names else "on nothing now"

@@ -125,6 +125,7 @@ def test_sim_guarded_descent_stops_at_contact(sim):
     result = sim.execute(descent)
     assert result.status == "stopped", result.reason
     assert result.max_force > threshold
+    assert result.reason.endswith("(on box)")  # what the fingers pressed on, by name
     assert result.progress < 0.8  # well before the end of the trajectory
     z = sim.tcp_pose()[2]
     assert BOX < z < BOX + 0.02  # the fingertips rest on the box top
