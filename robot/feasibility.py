@@ -63,6 +63,7 @@ def check_plan(
     base_pose: np.ndarray | None = None,
     config: ExecuteConfig | None = None,
     base_tries: int = 1,
+    tcp_box: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> Feasibility:
     """Plan every pick-and-place of ``plan`` as the executor would, moving nothing.
 
@@ -75,6 +76,9 @@ def check_plan(
         base_tries: Without ``base_pose``: the best this many base poses of the executor's
             (:func:`robot.executor.base_pose_candidates`) are tried in turn, for an arm that
             may stand anywhere beside the table (the simulated one).
+        tcp_box: ``(low, high)``: plan the TCP inside this box (world frame), as the driver
+            that will execute the plan has its planner do
+            (:func:`robot.drivers.franka.planner_tcp_box`); None: no box.
 
     Returns:
         The :class:`Feasibility`: with the first base pose that plans every object, or the
@@ -93,7 +97,8 @@ def check_plan(
         return Feasibility(False, [{"name": "base", "ok": False, "reason": str(exc)}])
     checks = []
     for base in bases:
-        checks.append(_check_from(scene, plan, goals, np.asarray(base, dtype=float), config))
+        base = np.asarray(base, dtype=float)
+        checks.append(_check_from(scene, plan, goals, base, config, tcp_box))
         if checks[-1].ok or checks[-1].goal_blocked:  # a blocked goal is blocked from anywhere
             break
     found = checks[-1] if checks[-1].ok else checks[0]  # else: the best base pose's failure
@@ -101,9 +106,11 @@ def check_plan(
     return found
 
 
-def _check_from(scene, plan, goals, base: np.ndarray, config: ExecuteConfig) -> Feasibility:
+def _check_from(scene, plan, goals, base: np.ndarray, config, tcp_box) -> Feasibility:
     """:func:`check_plan` from one base pose."""
     planner = Planner(base)
+    if tcp_box is not None:
+        planner.set_tcp_box(*tcp_box)
     poses = {o.name: o.initial_pose.as_array() for o in scene.objects}
     q = READY.copy()
     out = Feasibility(True, base_pose=base)

@@ -38,6 +38,7 @@ def choose_executable(
     check_all: bool = False,
     max_seconds: float | None = MAX_SECONDS,
     base_pose=None,
+    tcp_box=None,
     log: Callable[[str], None] | None = print,
 ) -> tuple[ValidationResult, dict[str, Any], dict[str, Any]]:
     """The first of the validation's best candidates whose plan the executor can plan.
@@ -55,6 +56,8 @@ def choose_executable(
         base_pose: The robot base pose (a fixed arm); default: the executor's best
             :data:`BASE_TRIES` base poses are tried, and the one that plans is recorded
             (``base_pose``: x, y, yaw) for the execution.
+        tcp_box: ``(low, high)``: the checks keep the TCP inside this box, as the driver that
+            will execute the plan does (:func:`robot.drivers.franka.planner_tcp_box`).
         log: Progress lines (None: quiet).
 
     Returns:
@@ -74,7 +77,7 @@ def choose_executable(
             stopped = f"{spent:.0f} s of checks (limit {max_seconds:.0f} s) after {rank}"
             say(f"stopped checking: {stopped} of {len(candidates)} candidates")
             break
-        found = check_plan(scene, plan, base_pose=base_pose, base_tries=BASE_TRIES)
+        found = check_plan(scene, plan, base_pose=base_pose, base_tries=BASE_TRIES, tcp_box=tcp_box)
         score, rollouts = scores(candidate)
         checked.append(
             {"rank": rank, "task_score_mean": score, "rollouts": rollouts, "ok": found.ok,

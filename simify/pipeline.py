@@ -28,6 +28,8 @@ from typing import Any
 from simify_scene.files import atomic_write_text
 
 STAGES = ("real2sim", "search", "evaluation", "execution")
+#: Drivers whose planner keeps the TCP inside the Franka driver's workspace box.
+FRANKA_DRIVERS = ("franka", "fake-franka")
 #: Each stage's folder under the output folder, and the file that says it finished.
 OUTPUTS = {
     "real2sim": ("scene", "scene.json"),
@@ -52,7 +54,8 @@ class PipelineConfig:
         task: ``stacking``, ``cantilever`` or ``dominoes`` (real2sim's task block).
         roles: A ``roles.json`` for real2sim (which object is static or the target).
         completer: real2sim's completion backend (default: real2sim's, ``geometric``).
-        driver: ``sim``, ``dry-run`` or ``franka`` for the execution.
+        driver: ``sim``, ``dry-run``, ``franka`` or ``fake-franka`` for the execution (with
+            a Franka driver the search's checks plan inside its workspace box).
         num_envs: Population of the search (default: the search config's 1024).
         generations: Generations of the search (default: the search config's).
         validation_candidates: Candidates of the validation (default: the search config's).
@@ -110,6 +113,8 @@ def stage_arguments(capture: Path, out: Path, config: PipelineConfig) -> dict[st
         search += ["--executable", *base]
         if config.executable_seconds is not None:
             search += ["--executable-seconds", str(config.executable_seconds)]
+        if config.driver in FRANKA_DRIVERS:  # their planner keeps the TCP in a box: the checks too
+            search += ["--executable-for", "franka"]
     evaluation = ["evaluate", str(plan), "--repeats", str(config.repeats)]
     evaluation += ["--seed", str(12345 + config.seed), "--out"]
     evaluation += [str(out / "evaluation" / "evaluate.json")]

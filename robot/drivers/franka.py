@@ -83,6 +83,23 @@ REFLEX_FORCE = 60.0
 #: rising while the arm brakes (libfranka's examples' 20 N reflex stopped 10 N descents).
 GUARD_SHARE = 2.0 / 3.0
 
+DEFAULT_SWEEP_TOLERANCE = 0.005  # m; see FrankaDriver's sweep_tolerance
+
+
+def planner_tcp_box(
+    workspace=DEFAULT_WORKSPACE, sweep_tolerance: float = DEFAULT_SWEEP_TOLERANCE
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(low, high)``: where the driver's planner keeps the TCP (world frame, m).
+
+    The workspace box less the sweep tolerance the driver checks the TCP against and
+    :data:`PLANNER_SLACK`, so that a plan is not refused at the box's edge. The feasibility
+    check of a plan for this driver plans inside the same box.
+    """
+    margin = float(sweep_tolerance) + PLANNER_SLACK
+    low, high = (np.asarray(c, dtype=float) for c in workspace)
+    return low + margin, high - margin
+
+
 #: ``q (7,) -> TCP position (3,), pose (7,) or 4x4 transform`` in the workspace's frame.
 ForwardKinematics = Callable[[np.ndarray], np.ndarray]
 #: ``(qpos (N, 7), segment) -> (N,) bool``, True where the arm would be in collision.
@@ -159,7 +176,7 @@ class FrankaDriver(Driver):
         max_tracking_error: float = 0.05,
         stop_time: float = 0.1,
         check_period: float = 0.01,
-        sweep_tolerance: float = 0.005,
+        sweep_tolerance: float = DEFAULT_SWEEP_TOLERANCE,
         smoothing_window: int | None = None,
         brake_fraction: float = 0.9,
         contact_allowance: float = 0.015,
@@ -217,9 +234,7 @@ class FrankaDriver(Driver):
         self.planner = planner
         self._planner_checks = None
         if self.fk is None:  # the box is in the planner's world frame
-            margin = self.sweep_tolerance + PLANNER_SLACK
-            low, high = self.workspace
-            planner.set_tcp_box(low + margin, high - margin)
+            planner.set_tcp_box(*planner_tcp_box(self.workspace, self.sweep_tolerance))
         if self.ceiling is not None:
             planner.set_ceiling(self.ceiling)
 

@@ -101,6 +101,13 @@ def add_parser(sub) -> None:
         help="with --executable: no further candidate is checked after S seconds of checks"
         f" (default {MAX_SECONDS:.0f}; 0: no limit)",
     )
+    opt.add_argument(
+        "--executable-for",
+        default="any",
+        choices=["any", "franka"],
+        help="with --executable: plan as that driver's planner will (franka: the TCP inside"
+        " its workspace box, less its margins; default any: no box)",
+    )
     add_base_pose_argument(opt)  # where the arm stands, for --executable
     opt.add_argument("--seed", type=int, default=0)
     opt.add_argument("--out", default=None, help="results folder (default results/ENV_ID)")
@@ -421,10 +428,16 @@ def _executable(args, env, optimizer, result, timings: dict):
     log = None if args.quiet else print
     # one batched rollout gives every checked plan its goals
     max_checks = min(args.executable_checks, env.num_envs)
+    tcp_box = None
+    if args.executable_for == "franka":  # the default workspace: what `execute` gives it
+        from robot.drivers.franka import planner_tcp_box
+
+        tcp_box = planner_tcp_box()
     chosen, plan, record = executable_choice.choose_executable(
         env.scene_spec, result.validation, plans, scores, max_checks=max_checks,
-        max_seconds=args.executable_seconds or None, base_pose=base, log=log,
+        max_seconds=args.executable_seconds or None, base_pose=base, tcp_box=tcp_box, log=log,
     )  # fmt: skip
+    record["planned_for"] = args.executable_for
     plan["feasibility"] = record
     return with_candidate(result, chosen), plan
 

@@ -94,3 +94,24 @@ def test_a_dry_run_plans_around_the_objects_where_it_let_them_go(tmp_path):
     assert first.ok and driver.object_pose("box")[1] == -0.15  # the driver moved nothing
     assert not second.ok and second.stage == "planning"
     assert "the goal puts box_b into what is there" in second.reason
+
+
+def test_a_plan_for_the_franka_driver_is_checked_inside_its_workspace_box(tmp_path):
+    # The Franka driver's planner keeps the TCP inside its workspace box (less its margins),
+    # so a check for that driver plans inside the same box: a goal whose hover 10 cm above it
+    # leaves the box plans without the box and not with it.
+    from robot.drivers.franka import DEFAULT_WORKSPACE, planner_tcp_box
+    from robot.execute_config import ExecuteConfig
+
+    scene = box_scene(tmp_path)
+    config = ExecuteConfig(rank_pool=40)  # IK for the best 40 grasps only: a refusal in ~3 s
+    high = plan_for(scene, [GOAL[0], GOAL[1], 0.45])  # the box let go 45 cm up
+    assert check_plan(scene, high, config=config).ok
+    low, top = (np.array(c, dtype=float) for c in DEFAULT_WORKSPACE)
+    top[2] = 0.52  # the box's hover TCP is above it, the ready pose's (0.49 m) under it
+    box = planner_tcp_box((low, top))
+    found = check_plan(scene, high, config=config, tcp_box=box)
+    assert not found.ok and found.failure == "box: no collision-free, reachable grasp"
+    assert check_plan(scene, plan_for(scene, GOAL), config=config, tcp_box=box).ok
+    _, default_high = planner_tcp_box()
+    assert np.allclose(default_high, np.array(DEFAULT_WORKSPACE[1]) - 0.015)  # 5 mm + 1 cm in

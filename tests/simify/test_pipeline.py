@@ -201,6 +201,10 @@ def test_the_search_stage_passes_the_executable_time_limit(tmp_path):
     assert args.executable and args.executable_seconds == 0.0  # 0: no limit
     with pytest.raises(SystemExit, match="--executable-seconds must be >= 0"):
         main([*search["search"][:-2], "--executable-seconds", "-1"])
+    assert args.executable_for == "any"  # the simulated arm plans without a workspace box
+    for driver in ("franka", "fake-franka"):  # their planner keeps the TCP inside theirs
+        franka = stage_arguments(tmp_path, tmp_path / "out", PipelineConfig(driver=driver))
+        assert build_parser().parse_args(franka["search"]).executable_for == "franka"
 
 
 def test_run_passes_its_camera_to_the_execution_stage(tmp_path, monkeypatch):
