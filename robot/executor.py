@@ -87,6 +87,21 @@ def pose_difference(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     return float(np.linalg.norm(a[:3] - b[:3])), math.degrees(float(quat_angle(a[3:], b[3:])))
 
 
+#: An object this far below where it stood after the lift was knocked away by the grasp (m):
+#: off the table (a simulated world has no floor: it falls on), not left on it.
+KNOCKED_AWAY = 0.05
+
+
+def lift_failure(lifted: float) -> str:
+    """Why a lift that raised the object ``lifted`` m (under 5 cm) failed."""
+    if lifted < -KNOCKED_AWAY:
+        return (
+            f"object knocked away by the grasp: {-lifted * 100:.0f} cm below where it stood"
+            " after the lift (off the table)"
+        )
+    return f"object not in the hand after the lift (rose {lifted * 100:.1f} cm)"
+
+
 def goal_poses(plan: dict[str, Any]) -> dict[str, np.ndarray]:
     """Goal pose ``[x, y, z, qw, qx, qy, qz]`` of each object of a plan."""
     return {
@@ -454,11 +469,12 @@ class Executor:
                 except CameraError as exc:
                     return failed("grasp", f"no look after the lift: {exc}")
                 if lifted < 0.05:
-                    reason = f"object not in the hand after the lift (rose {lifted * 100:.1f} cm)"
                     opened = self._send(Segment("release", None, gripper=GRIPPER_OPEN))
                     results.append(opened)
-                    outcome, q = failed("grasp", reason)
-                    outcome.retry = opened.ok  # the hand is open above the table again
+                    outcome, q = failed("grasp", lift_failure(lifted))
+                    # the hand is open above the table again; an object knocked away from
+                    # where it stood is not grasped again there
+                    outcome.retry = opened.ok and lifted > -KNOCKED_AWAY
                     return outcome, np.asarray(opened.qpos, dtype=float)
                 if self.by_looks and self._eyes.seen(name):
                     segments = self._replanned(planner, name, poses, goal, results, segments)

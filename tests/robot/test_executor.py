@@ -630,3 +630,25 @@ def test_a_box_turned_in_the_hand_is_carried_and_placed_as_the_look_after_the_li
     released = descent.objects["box"]
     assert _tilt_deg(released) < 5.0
     assert np.linalg.norm(released[:2] - np.asarray(GOAL[:2])) < 0.01
+
+
+def test_an_object_knocked_off_the_table_by_the_grasp_is_not_grasped_again(tmp_path):
+    # In an end-to-end run the closing fingers flung a can off the table (a simulated world
+    # has no floor: it fell 4 m by the end of the lift); the executor called it "rose -420 cm"
+    # and grasped at the empty table again.
+    import sapien
+
+    from robot.drivers.sim import SimDriver
+
+    class Knocking(SimDriver):
+        def execute(self, segment):
+            if segment.name == "grasp":  # the box leaves the hand's reach, under the table
+                self._require().objects["box"].set_pose(sapien.Pose([0.6, 0.6, -0.3]))
+            return super().execute(segment)
+
+    scene = box_scene(tmp_path)
+    report = Executor(scene, Knocking(), log=None).run(plan_for(scene, GOAL))
+    (outcome,) = report.objects
+    assert outcome.stage == "grasp" and outcome.reason.startswith("object knocked away"), outcome
+    assert "below where it stood" in outcome.reason
+    assert outcome.attempts == 1  # not grasped again where it stood
