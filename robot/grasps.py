@@ -184,7 +184,8 @@ def _antipodal_pairs(
     cone: float,
     width_range: tuple[float, float],
 ) -> _Pairs | None:
-    """Contacts sampled on the surface, each paired with the far side along its inward normal.
+    """Contacts sampled on the surface, each paired with the far side along its inward normal
+    (where the far finger touches: :func:`_cast_inwards`).
 
     Kept are the pairs whose width lies in ``width_range`` and whose far normal lies within
     ``cone`` (rad) of the contact axis; None when no pair is kept.
@@ -194,10 +195,10 @@ def _antipodal_pairs(
     if mesh.is_watertight and mesh.volume < 0:  # inside-out winding: normals point inwards
         face_normals = -face_normals
     normals = face_normals[face_idx]
-    hits, hit_normals, widths = _cast_inwards(mesh, face_normals, points, normals)
+    min_width, max_width = width_range
+    hits, hit_normals, widths = _cast_inwards(mesh, face_normals, points, normals, max_width)
     axis = -normals  # from the first contact through the object to the second
     angle_far = np.arccos(np.clip(np.sum(hit_normals * axis, axis=1), -1.0, 1.0))
-    min_width, max_width = width_range
     keep = np.isfinite(widths) & (widths >= min_width) & (widths <= max_width) & (angle_far <= cone)
     if not np.any(keep):
         return None
@@ -422,9 +423,21 @@ def _reaches(
 
 
 def _cast_inwards(
-    mesh: trimesh.Trimesh, face_normals: np.ndarray, points: np.ndarray, normals: np.ndarray
+    mesh: trimesh.Trimesh,
+    face_normals: np.ndarray,
+    points: np.ndarray,
+    normals: np.ndarray,
+    reach: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """First surface hit along ``-normal`` from each point: (hits, their normals, distances)."""
+    """The far contact along ``-normal`` from each point: (hits, their normals, distances).
+
+    The far finger closes from the open hand, ``reach`` m from the near one, towards it: it
+    touches the last surface the ray leaves within ``reach``, not the first. The two differ
+    where the ray crosses a cavity: across an open cup its first exit is the inner face of
+    the near wall (a 5 mm pinch), its last the outside of the far wall (the whole cup). No
+    contact (distance inf) where no surface is left within ``reach``, or where the ray enters
+    the object again within it (the far finger would start inside it).
+    """
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(
         o3d.core.Tensor(np.asarray(mesh.vertices, dtype=np.float32)),
@@ -433,14 +446,23 @@ def _cast_inwards(
     eps = 1e-5
     origins = points - eps * normals
     rays = np.hstack([origins, -normals]).astype(np.float32)
-    result = scene.cast_rays(o3d.core.Tensor(rays))
-    t_hit = result["t_hit"].numpy().astype(np.float64)
-    prim = result["primitive_ids"].numpy().astype(np.int64)
-    found = np.isfinite(t_hit)
+    found = scene.list_intersections(o3d.core.Tensor(rays))
+    t_hit = found["t_hit"].numpy().astype(np.float64)
+    prim = found["primitive_ids"].numpy().astype(np.int64)
+    ray = found["ray_ids"].numpy().astype(np.int64)
+    near = t_hit + eps <= reach
+    t_hit, prim, ray = t_hit[near], prim[near], ray[near]
+    order = np.lexsort((t_hit, ray))  # by ray, then along it
+    t_hit, prim, ray = t_hit[order], prim[order], ray[order]
+    last = np.flatnonzero(np.r_[ray[1:] != ray[:-1], True]) if len(ray) else ray
+    ray, t_last, prim = ray[last], t_hit[last], prim[last]
+    leaves = np.sum(face_normals[prim] * -normals[ray], axis=1) > 0.0
+    ray, t_last, prim = ray[leaves], t_last[leaves], prim[leaves]
+    widths = np.full(len(points), np.inf)
+    widths[ray] = t_last + eps
     hit_normals = np.zeros_like(normals)
-    hit_normals[found] = face_normals[prim[found]]
-    hits = origins - np.where(found, t_hit, 0.0)[:, None] * normals
-    widths = np.where(found, t_hit + eps, np.inf)
+    hit_normals[ray] = face_normals[prim]
+    hits = origins - np.where(np.isfinite(widths), widths - eps, 0.0)[:, None] * normals
     return hits, hit_normals, widths
 
 

@@ -123,6 +123,29 @@ def test_too_wide_object_has_no_grasp():
     assert sample_grasps(box_mesh(), num_samples=300, seed=0, max_opening=0.035) == []
 
 
+def open_cup(outer=0.029, wall=0.005, height=0.064, bottom=0.006):
+    """A cup open at the top: its profile (radius, height) revolved about z, closed."""
+    inner = outer - wall
+    profile = [[0, 0], [outer, 0], [outer, height], [inner, height], [inner, bottom], [0, bottom]]
+    return trimesh.creation.revolve(np.array(profile, dtype=float), sections=48)
+
+
+def test_an_open_cup_is_grasped_across_its_walls_from_above():
+    """The far finger touches the outside of the far wall, not the inside of the near one: in
+    the end-to-end Cantilever benchmark a reconstructed cup's only pairs above its solid bottom
+    were its 5 mm walls (narrower than the executor's 1 cm minimum), so it had no grasp from
+    above, and no plan that stacks it was executable."""
+    cup = open_cup()
+    assert cup.is_watertight and cup.volume > 0
+    grasps = sample_grasps(cup, num_samples=400, seed=0, min_width=0.01)
+    from_above = [g for g in grasps if g.pose[:3, 2] @ np.array([0.0, 0.0, -1.0]) > 0.9]
+    high = [g for g in from_above if g.pose[2, 3] > 0.032]  # the TCP in the cup's upper half
+    assert len(high) > 20
+    for g in high:  # pinching the whole cup: a diameter across, from outside to outside
+        assert g.width == pytest.approx(0.058, abs=0.003)
+        assert np.linalg.norm(g.contacts[:, :2], axis=1) == pytest.approx([0.029] * 2, abs=0.002)
+
+
 def test_inside_out_mesh_still_gives_grasps():
     mesh = box_mesh()
     inverted = trimesh.Trimesh(mesh.vertices, mesh.faces[:, ::-1])  # normals point inwards
