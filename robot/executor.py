@@ -50,6 +50,7 @@ from robot.motion import (
     PlanningFailure,
     plan_place_from_hold,
     plan_retreat,
+    retrace,
     time_checked,
 )
 from robot.perception import (
@@ -439,7 +440,8 @@ class Executor:
             results.append(result)
             q = np.asarray(result.qpos, dtype=float)
             if segment.name == "approach" and (result.status == "stopped" or not result.ok):
-                return self._back_out(planner, name, result, counts, planning, results)
+                came = segment.trajectory.qpos
+                return self._back_out(planner, name, result, came, counts, planning, results)
             if not result.ok:
                 return failed(result.stage, result.reason)
             down = segment.name == "descent" or (
@@ -637,13 +639,19 @@ class Executor:
         offset = eyes(name)[:3] - np.asarray(goal, dtype=float)[:3]
         return placement_error(offset, drop), tuple(float(v) for v in offset)
 
-    def _back_out(self, planner, name, result, counts, planning, results):
-        """An approach stopped by a contact (or blocked): back out along the approach line."""
+    def _back_out(self, planner, name, result, came, counts, planning, results):
+        """An approach stopped by a contact (or blocked): back out along the approach line, or
+        where the look puts something on it, back the way the arm came (``came``, the
+        approach's joint samples: :func:`robot.motion.retrace`).
+        """
         q = np.asarray(result.qpos, dtype=float)
         reason = f"approach stopped by a contact ({result.reason})"
         if result.status == "error":
             reason = f"approach blocked ({result.reason})"
         back = plan_retreat(planner, q, APPROACH, speed=self.config.speed)
+        if not isinstance(back, TimedTrajectory):
+            self.say(f"{name}: no straight way back out ({back}); back the way the arm came")
+            back = retrace(planner, came, q, speed=self.config.speed)
         if not isinstance(back, TimedTrajectory):
             reason += f"; no way back out: {back}"
             return self._failed(name, "grasp", reason, counts, planning, results), q

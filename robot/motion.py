@@ -150,6 +150,10 @@ def time_checked(
     return _timed(planner, path, "path", speed, dt, bool(attached))
 
 
+#: Waypoints kept of a stopped approach's samples when :func:`retrace` backs along it.
+RETRACE_WAYPOINTS = 12
+
+
 def plan_retreat(
     planner: Planner, q, distance: float, *, speed: float = 0.5, dt: float = 0.01
 ) -> TimedTrajectory | PlanningFailure:
@@ -161,6 +165,26 @@ def plan_retreat(
     the next object's plans all started in collision.)
     """
     path = _retreat_line(planner, np.asarray(q, dtype=float), distance)
+    return _timed(planner, path, "retreat", speed, dt)
+
+
+def retrace(
+    planner: Planner, came: np.ndarray, q, *, speed: float = 0.5, dt: float = 0.01
+) -> TimedTrajectory | PlanningFailure:
+    """Back from ``q`` along the joint path ``came`` (a stopped approach's samples) to its start.
+
+    The way the arm just came, for when :func:`plan_retreat`'s straight line is refused: the
+    line is checked against the world as the last look saw it, which can put an object where
+    the arm went a moment ago (in the Stacking executions a look put a bottle's points on the
+    way back from an approach stopped by the table). The path is not collision-checked again:
+    every configuration on it was the arm's own, with the fingers as open as now.
+    """
+    came = np.asarray(came, dtype=float)
+    q = np.asarray(q, dtype=float)
+    here = int(np.argmin(np.abs(came - q).max(axis=1)))  # how far down the approach got
+    back = came[here::-1]
+    step = max(1, len(back) // RETRACE_WAYPOINTS)  # the samples are dt apart: keep a few
+    path = np.vstack([q, back[::step][1:], back[-1]])
     return _timed(planner, path, "retreat", speed, dt)
 
 

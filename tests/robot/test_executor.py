@@ -478,6 +478,50 @@ def test_an_approach_stopped_by_a_misperceived_object_backs_out_and_tries_again(
         ExecuteConfig(grasp_attempts=0)
 
 
+def test_an_approach_whose_straight_way_back_is_refused_backs_out_the_way_it_came(
+    tmp_path, monkeypatch
+):
+    """Where the look puts something on the straight line back (in a Stacking execution a
+    bottle's points, after an approach stopped by the table: 'no way back out'), the arm backs
+    along the approach it ran, to where the approach began, and tries again."""
+    import robot.executor as executor_module
+    from robot.drivers.sim import SimDriver
+    from robot.planning_failure import PlanningFailure
+
+    class Recording(SimDriver):
+        sent = []
+
+        def execute(self, segment):
+            result = super().execute(segment)
+            self.sent.append((segment, result))
+            return result
+
+    refused, straight_line = [], executor_module.plan_retreat
+
+    def first_straight_line_refused(planner, q, distance, **kwargs):
+        if refused:  # the later ones (a retreat after a guarded stop on the way down) plan
+            return straight_line(planner, q, distance, **kwargs)
+        refused.append(q)
+        return PlanningFailure("line collides 29% along the line: panda_link7-point_cloud")
+
+    monkeypatch.setattr(executor_module, "plan_retreat", first_straight_line_refused)
+    scene = box_scene(tmp_path)
+    driver = Recording()
+    executor = Executor(scene, driver, log=None)
+    executor.perceive = _FirstLookOff(driver)
+    (outcome,) = executor.run(plan_for(scene, GOAL)).objects
+    assert outcome.ok, (outcome.reason, outcome.earlier_failures)
+    assert outcome.attempts == 2 and len(refused) == 1
+    names = [segment.name for segment, _ in driver.sent]
+    stop = names.index("approach")
+    (approach, stopped), (back, backed) = driver.sent[stop : stop + 2]
+    assert stopped.status == "stopped" and back.name == "retreat" and backed.ok
+    came = approach.trajectory.qpos
+    assert np.abs(back.trajectory.qpos[0] - stopped.qpos).max() < 1e-6
+    assert np.abs(back.trajectory.qpos[-1] - came[0]).max() < 1e-6  # where the approach began
+    assert np.abs(backed.qpos - came[0]).max() < 0.02
+
+
 def test_a_contact_on_the_way_down_releases_there(tmp_path):
     """pre_place is guarded: where it stops (the object slid in the hand), the hand lets go."""
     import dataclasses
