@@ -174,9 +174,9 @@ def retrace(
     """Back from ``q`` along the joint path ``came`` (a stopped approach's samples) to its start.
 
     The way the arm just came, for when :func:`plan_retreat`'s straight line is refused: the
-    line is checked against the world as the last look saw it, which can put an object where
-    the arm went a moment ago (in the Stacking executions a look put a bottle's points on the
-    way back from an approach stopped by the table). The path is not collision-checked again:
+    line is checked against the other objects as the planner holds them, and it need not be
+    the way the arm came (a run of the roll-over-neck Stacking plan stopped an approach on the
+    table, then refused the line back: 'panda_link7-point_cloud'). The path is not checked:
     every configuration on it was the arm's own, with the fingers as open as now.
     """
     came = np.asarray(came, dtype=float)

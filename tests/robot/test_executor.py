@@ -481,9 +481,9 @@ def test_an_approach_stopped_by_a_misperceived_object_backs_out_and_tries_again(
 def test_an_approach_whose_straight_way_back_is_refused_backs_out_the_way_it_came(
     tmp_path, monkeypatch
 ):
-    """Where the look puts something on the straight line back (in a Stacking execution a
-    bottle's points, after an approach stopped by the table: 'no way back out'), the arm backs
-    along the approach it ran, to where the approach began, and tries again."""
+    """Where the straight line back is refused (a run of the roll-over-neck plan below, after
+    an approach stopped by the table: 'no way back out: ... panda_link7-point_cloud'), the arm
+    backs along the approach it ran, to where the approach began, and tries again."""
     import robot.executor as executor_module
     from robot.drivers.sim import SimDriver
     from robot.planning_failure import PlanningFailure
