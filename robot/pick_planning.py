@@ -186,15 +186,38 @@ class _GraspPool:
         return self._denser
 
     def _sample(self, count: int, seed: int) -> list[Grasp]:
-        obj = self._obj
+        grasps = sampled_grasps(self._obj, count, seed)
+        return [g for g in grasps if not _among(g, self._failed)]
+
+
+#: Grasp sets kept by :func:`sampled_grasps` (the oldest goes first).
+_SAMPLED_KEPT = 32
+_sampled: dict[tuple, tuple] = {}
+
+
+def sampled_grasps(obj, count: int, seed: int) -> list[Grasp]:
+    """``obj``'s grasps (object frame) on its grasp surface, sampled once per surface, centre of
+    mass, count and seed.
+
+    They do not depend on where the object stands, and the feasibility check plans each object
+    of up to 8 candidates from one or more base poses: sampling each time was most of its time
+    (7 of 10 s for two candidates of a one-box plan).
+    """
+    surface = grasp_surface(obj)
+    key = (id(surface), obj.center_of_mass, count, seed)
+    entry = _sampled.get(key)
+    if entry is None or entry[0] is not surface:  # the surface is kept: its id is not reused
         grasps = sample_grasps(
-            grasp_surface(obj),
+            surface,
             num_samples=count,
             seed=seed,
             center_of_mass=obj.center_of_mass,
             min_width=MIN_GRASP_WIDTH,
         )
-        return [g for g in grasps if not _among(g, self._failed)]
+        if len(_sampled) >= _SAMPLED_KEPT:
+            _sampled.pop(next(iter(_sampled)))
+        entry = _sampled[key] = (surface, tuple(grasps))
+    return list(entry[1])
 
 
 @dataclass(frozen=True)

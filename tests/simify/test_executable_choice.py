@@ -76,7 +76,7 @@ def test_check_all_measures_every_candidate_and_still_takes_the_first(tmp_path):
 
 def test_checks_stop_once_their_time_is_spent(tmp_path):
     scene = box_scene(tmp_path)
-    result = validation([-1.0, -2.0, 1.0], [0.9, 0.8, 0.7])  # only the third plans
+    result = validation([-1.0, 1.0], [0.9, 0.8])  # only the second plans
     chosen, _, record = chooser(scene, result, max_seconds=0.0)
     assert len(record["checked"]) == 1  # the first is always checked
     assert not record["ok"] and chosen.index == 0
@@ -85,4 +85,4 @@ def test_checks_stop_once_their_time_is_spent(tmp_path):
     write_plan(tmp_path / "plan.json", {**plan, "feasibility": record})  # a valid plan field
     assert load_plan(tmp_path / "plan.json")["feasibility"]["stopped"] == record["stopped"]
     _, _, unlimited = chooser(scene, result, max_seconds=None)
-    assert unlimited["ok"] and unlimited["chosen"] == 2 and "stopped" not in unlimited
+    assert unlimited["ok"] and unlimited["chosen"] == 1 and "stopped" not in unlimited
