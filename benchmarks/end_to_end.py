@@ -10,8 +10,8 @@ world is written as a scene of the true meshes and poses
 project's renderer and sensor model. Per completion method the chain runs as ``simify run``
 does (:func:`simify.pipeline.run_pipeline`): the project's segmenter (not the renderer's
 masks), the completion, the task's search config with its feasibility stage, the evaluation
-in the reconstructed scene. ``oracle`` skips real2sim:
-its scene is the true one (the upper bound).
+in the reconstructed scene (``--until evaluation``; the quick mode stops at the plan). ``oracle``
+skips real2sim: its scene is the true one (the upper bound).
 Then, in the true world:
 
 - the reconstructed objects are paired with the true ones (by position) and every pair's mesh
@@ -302,13 +302,20 @@ def _table_row(task: str, method: str, group: list[dict]) -> str:
 
 def budget_of(args) -> Budget:
     """The default budget, or the quick one (a smoke test)."""
-    # the checks run to the end: a time limit would make the chosen plan depend on the load
+    # The checks run to the end: a time limit would make the chosen plan depend on the load.
+    # The chain stops at the evaluation: the plan is executed in the true world, not here.
     config = PipelineConfig(
-        task="stacking", driver="dry-run", seed=args.seed, pictures=False, executable_seconds=0
+        task="stacking",
+        driver="dry-run",
+        seed=args.seed,
+        pictures=False,
+        executable_seconds=0,
+        until="evaluation",
     )
     if not args.quick:
         return Budget(config, executions=args.executions)
-    config = replace(config, num_envs=32, generations=2, validation_candidates=8, repeats=64)
+    # the quick mode's plan is scored in the true world only (its own scene's score: the tests)
+    config = replace(config, num_envs=32, generations=2, validation_candidates=8, until="search")
     return Budget(config, world_repeats=64, executions=1,
                   physics=PhysicsConfig(decomposition="convex_hull"))  # fmt: skip
 

@@ -12,7 +12,9 @@ into its own folder under the output folder::
 A stage whose output exists is not run again on a rerun, so a run stopped in the middle (or
 one whose execution failed) goes on where it stopped. A finished stage is only reused with the
 arguments it was run with: a rerun into the same folder with other settings is refused, since
-its later stages would mix two runs. ``simify run`` is this function on the command line.
+its later stages would mix two runs. ``until`` stops after a stage (``simify run --until
+search``: a plan to look at before an arm moves). ``simify run`` is this function on the
+command line.
 """
 
 from __future__ import annotations
@@ -72,6 +74,8 @@ class PipelineConfig:
         record: real2sim, the search and the execution write their rerun recordings as they
             work (``--record``), to ``OUT/recordings/scene.rrd``, ``search.rrd`` and
             ``execution.rrd``.
+        until: The last stage to run (one of :data:`STAGES`): ``"search"`` stops at the plan,
+            ``"evaluation"`` at its score; a later run with a later ``until`` goes on from there.
     """
 
     task: str = "stacking"
@@ -89,6 +93,11 @@ class PipelineConfig:
     base_pose: tuple[float, float, float] | None = None
     execute_args: tuple[str, ...] = field(default_factory=tuple)
     record: bool = False
+    until: str = "execution"
+
+    def __post_init__(self) -> None:
+        if self.until not in STAGES:
+            raise ValueError(f"until: {self.until!r} is no stage (one of {', '.join(STAGES)})")
 
 
 def stage_arguments(capture: Path, out: Path, config: PipelineConfig) -> dict[str, list[str]]:
@@ -145,7 +154,8 @@ def run_pipeline(
     *,
     log: Callable[[str], None] | None = print,
 ) -> dict[str, Any]:
-    """Run every stage not yet finished in ``out``; return the summary (also in pipeline.json).
+    """Run every stage up to ``config.until`` not yet finished in ``out``; return the summary
+    (also in pipeline.json).
 
     Args:
         capture: The RGB-D folder (``simify real2sim``'s input).
@@ -169,8 +179,9 @@ def run_pipeline(
     _check_same_run(record, arguments, out)
     out.mkdir(parents=True, exist_ok=True)
     status: dict[str, str] = {}
-    for index, stage in enumerate(STAGES, start=1):
-        status[stage] = _run_stage(stage, arguments[stage], out, f"[{index}/{len(STAGES)}]", log)
+    stages = STAGES[: STAGES.index(config.until) + 1]
+    for index, stage in enumerate(stages, start=1):
+        status[stage] = _run_stage(stage, arguments[stage], out, f"[{index}/{len(stages)}]", log)
         record["stages"][stage] = {"argv": arguments[stage], "status": status[stage]}
         record["summary"] = summarise(out, status)
         _write_record(out, record)

@@ -6,6 +6,7 @@ import sys
 
 from real2sim.roles import TASK_NAMES
 from simify.commands.execute import add_arm_arguments, add_camera_arguments
+from simify.pipeline import STAGES
 
 
 def add_parser(sub) -> None:
@@ -33,6 +34,12 @@ def add_parser(sub) -> None:
     )
     cmd.add_argument("--repeats", type=int, default=2048, help="noisy rollouts of the evaluation")
     cmd.add_argument("--seed", type=int, default=0)
+    cmd.add_argument(
+        "--until",
+        default="execution",
+        choices=STAGES,
+        help="the last stage to run (default: execution); a rerun with a later one goes on",
+    )
     cmd.add_argument("--no-pictures", action="store_true", help="no pictures of the execution")
     cmd.add_argument(
         "--no-executable-check",
@@ -77,6 +84,7 @@ def cmd_run(args) -> int:
         base_pose=None if args.base_pose is None else tuple(args.base_pose),
         execute_args=tuple(extra),
         record=args.record,
+        until=args.until,
     )
     if args.record:
         from simify.commands.recording import rerun_missing

@@ -72,6 +72,22 @@ def test_a_rerun_reuses_every_finished_stage(job, capture):
     assert any("search: reused" in line for line in lines)
 
 
+def test_until_stops_after_its_stage_and_a_later_run_goes_on(job, capture, tmp_path, capsys):
+    done, _ = job
+    out = tmp_path / "job"
+    shutil.copytree(done / "scene", out / "scene")
+    shutil.copytree(done / "search", out / "search")
+    argv = ["run", str(capture), "--out", str(out), "--num-envs", "16", "--generations", "2",
+            "--validation-candidates", "4", "--repeats", "32", "--no-pictures"]  # fmt: skip
+    assert main([*argv, "--until", "search"]) == 0
+    record = json.loads((out / "pipeline.json").read_text())
+    assert record["summary"]["stages"] == {"real2sim": "reused", "search": "reused"}
+    assert not (out / "evaluation").exists() and not (out / "execution").exists()
+    assert "plan:" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="'plan' is no stage"):
+        PipelineConfig(until="plan")
+
+
 def test_a_rerun_with_record_reuses_every_finished_stage(job, capture):
     """A recording changes nothing a stage makes: its flag is no other setting."""
     out, _ = job
