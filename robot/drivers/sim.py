@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import itertools
 import logging
+import math
 import re
 import time
 from pathlib import Path
@@ -142,7 +143,10 @@ class SimDriver(Driver):
         start_tolerance: Largest distance between the arm and a trajectory's first sample
             (rad); a segment that starts farther away is refused (after a guarded stop the
             next trajectory may start a little off the planned contact point).
-        gripper_time: How long a gripper command may take to settle (s).
+        gripper_time: How long a gripper command may take to settle once the fingers' target
+            reached its width (s).
+        gripper_speed: Speed of the fingers' target opening or closing (m/s): the Franka
+            drivers' default.
         hold_time: How long the arm holds still after a guarded stop (s).
         record_every: Record an RGB frame every this many control steps; needs a renderer
             (none exists with ``render_backend="none"``: :meth:`frames` is then empty).
@@ -168,6 +172,7 @@ class SimDriver(Driver):
         settle_time: float = 1.0,
         start_tolerance: float = 0.1,
         gripper_time: float = 1.0,
+        gripper_speed: float = 0.05,
         hold_time: float = 0.1,
         record_every: int | None = None,
         render_backend: str = "none",
@@ -186,6 +191,9 @@ class SimDriver(Driver):
         self.settle_time = float(settle_time)
         self.start_tolerance = float(start_tolerance)
         self.gripper_time = float(gripper_time)
+        if gripper_speed <= 0:
+            raise ValueError(f"gripper_speed must be > 0, got {gripper_speed}")
+        self.gripper_speed = float(gripper_speed)
         self.hold_time = float(hold_time)
         self.record_every = record_every
         self.render_backend = render_backend
@@ -449,8 +457,13 @@ class SimDriver(Driver):
             commands = resample(traj, self.dt)
             target = commands[-1]
             baseline = self.contact_force()
+            # A hold (a gripper segment's) moves nothing, so it has no end to reach: the arm
+            # may stand a little off it where a contact loads it (the held object pressed onto
+            # its support at the end of the descent), and the fingers' command follows anyway.
+            moving = float(np.ptp(np.asarray(traj.qpos), axis=0).max()) > 1e-9
             # The trajectory's samples, then its last sample held until the arm gets there.
-            settle = itertools.repeat(target, int(round(self.settle_time / self.dt)))
+            settling = int(round(self.settle_time / self.dt)) if moving else 0
+            settle = itertools.repeat(target, settling)
             for k, q in enumerate(itertools.chain(commands, settle)):
                 if (
                     k >= len(commands)
@@ -468,7 +481,7 @@ class SimDriver(Driver):
                     reason = f"contact: {force:.1f} N > {segment.force_threshold:.1f} N ({touched})"
                     return self._result(segment, "stopped", max_force, reason, elapsed, progress)
             error = np.abs(self.qpos() - target)
-            if error.max() > self.reach_tolerance:
+            if moving and error.max() > self.reach_tolerance:
                 self.hold()
                 if segment.guarded:
                     # The position controller's stiffness capped the force below the
@@ -492,15 +505,25 @@ class SimDriver(Driver):
         return self._result(segment, "reached", max_force, reason, elapsed, 1.0)
 
     def _move_gripper(self, width: float) -> float:
-        self._gripper_target = width
-        target = self._last_target  # the arm keeps its last command while the fingers move
-        elapsed, previous = 0.0, self.gripper_width()
-        for k in range(int(round(self.gripper_time / self.dt))):
-            self._step(target)
+        """Move the fingers' target to ``width`` at :attr:`gripper_speed`, as the Franka Hand
+        closes: on an object the fingers stop and the moving target squeezes them harder.
+
+        A target set to ``width`` at once slams the fingers shut (0.7 m/s within two control
+        steps): an impact that flings a can out of the hand instead of grasping it.
+        """
+        arm = self._last_target  # the arm keeps its last command while the fingers move
+        commanded = self.gripper_width()
+        step = self.gripper_speed * self.dt
+        ramp = int(math.ceil(abs(width - commanded) / step))
+        elapsed, previous = 0.0, commanded
+        for k in range(ramp + int(round(self.gripper_time / self.dt))):
+            commanded = float(np.clip(width, commanded - step, commanded + step))
+            self._gripper_target = commanded
+            self._step(arm)
             elapsed += self.dt
             now = self.gripper_width()
-            if k >= 2 and abs(now - previous) < 1e-5:  # the fingers stopped (open or on an object)
-                break
+            if k >= ramp and k >= 2 and abs(now - previous) < 1e-5:
+                break  # the fingers stopped (open, or on an object)
             previous = now
         return elapsed
 

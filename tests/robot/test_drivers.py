@@ -10,6 +10,7 @@ from robot.drivers import DRIVERS, DriverError, DriverUnavailable, make_driver, 
 from robot.drivers.base import check_segment, panda_limits
 from robot.drivers.dry_run import load_trajectories, validate_file
 from robot.drivers.franka import FakeFranka, FrankaDriver
+from robot.timing import hold
 from robot.trajectory import Segment, TimedTrajectory
 from simify_scene.scene_format import FORMAT
 from simify_scene.scene_writer import write_scene_dir
@@ -134,6 +135,31 @@ def test_sim_guarded_descent_stops_at_contact(sim):
     held = sim.qpos()
     sim.hold(0.5)  # holds position after the stop
     assert np.abs(sim.qpos() - held).max() < 2e-3
+
+
+def test_sim_fingers_close_at_the_hand_speed(sim):
+    """Not slammed shut: a target set closed at once moved the fingers 1.4 cm in one control
+    step (0.7 m/s), and the impact flung a can out of the hand (Stacking, end to end)."""
+    closed = sim.execute(Segment("grasp", None, gripper=0.0))
+    assert closed.status == "reached" and closed.gripper < 0.002
+    assert closed.time >= 0.08 / sim.gripper_speed - sim.dt  # open (8 cm) to shut at 5 cm/s
+    opened = sim.execute(Segment("release", None, gripper=0.08))
+    assert opened.gripper > 0.078 and opened.time >= 0.08 / sim.gripper_speed - sim.dt
+
+
+def test_sim_hold_pressed_off_its_target_still_opens_the_hand(sim):
+    """A release's hold, where a contact keeps the arm a little off it (a held object pressed
+    onto its support at the end of the descent), is no motion blocked: the hand opens."""
+    sim.execute(Segment("grasp", None, gripper=0.0))
+    down = Segment("descent", smooth(REST, BELOW_TABLE, 4.0), guarded=True, force_threshold=10.0)
+    q = sim.execute(down).qpos  # the fingertips on the box top
+    pressed = q + 0.05 * (BELOW_TABLE - REST)  # 1 cm further down, into the box
+    pushed = sim.execute(Segment("descent", smooth(q, pressed, 0.5)))
+    assert pushed.status == "error" and "did not reach the end" in pushed.reason
+    assert np.abs(sim.qpos() - pressed).max() > sim.reach_tolerance  # the box holds it off
+    released = sim.execute(Segment("release", hold(pressed, 0.5, 0.01), gripper=0.08))
+    assert released.status == "reached", released.reason
+    assert released.gripper > 0.07
 
 
 @pytest.mark.parametrize("offset", [None, "default"])
