@@ -24,6 +24,7 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
+from robot.identity_cache import IdentityCache
 from robot.segment_assignment import distance_to
 from simify_scene.geometry import matrix_to_pose, pose_to_matrix
 from simify_scene.scene_format import ObjectSpec
@@ -36,11 +37,9 @@ SYMMETRY_P95_M = 0.005
 #: Tilts (rad) closer than this count as equal when twins are ordered (:func:`equivalent_goals`).
 TILT_STEP = 0.2
 _SAMPLES = 2000
-_CACHED = 64  # meshes whose surface and symmetries are kept (a few scenes' worth)
-
-# (id(visual mesh), centre of mass) -> (the mesh, its grasp surface, its symmetries); the
-# mesh is kept so that its id is not reused while the entry lives.
-_cache: dict[tuple, tuple] = {}
+#: Meshes whose grasp surface and symmetries are kept (a few scenes' worth), by visual mesh
+#: and centre of mass.
+_shapes = IdentityCache(64)
 
 
 @dataclass(frozen=True)
@@ -74,15 +73,12 @@ def _shape(obj: ObjectSpec) -> tuple:
     """``(grasp surface, symmetries)`` of ``obj``, computed once per visual mesh and centre of
     mass.
     """
-    key = (id(obj.visual), obj.center_of_mass)
-    entry = _cache.get(key)
-    if entry is None or entry[0] is not obj.visual:
+
+    def compute() -> tuple:
         surface = _closed_surface(obj)
-        entry = (obj.visual, surface, _find_symmetries(surface, obj.center_of_mass))
-        if len(_cache) >= _CACHED:
-            _cache.pop(next(iter(_cache)))
-        _cache[key] = entry
-    return entry[1:]
+        return surface, _find_symmetries(surface, obj.center_of_mass)
+
+    return _shapes.get(obj.visual, (obj.center_of_mass,), compute)
 
 
 def _closed_surface(obj: ObjectSpec) -> trimesh.Trimesh:

@@ -18,6 +18,7 @@ import numpy as np
 
 from robot.execute_config import ExecuteConfig
 from robot.grasps import Grasp, filter_pick_place, iter_ranked, sample_grasps, world_parts
+from robot.identity_cache import IdentityCache
 from robot.kinematics import SeededReach
 from robot.motion import (
     HeldObject,
@@ -190,9 +191,8 @@ class _GraspPool:
         return [g for g in grasps if not _among(g, self._failed)]
 
 
-#: Grasp sets kept by :func:`sampled_grasps` (the oldest goes first).
-_SAMPLED_KEPT = 32
-_sampled: dict[tuple, tuple] = {}
+#: Grasp sets kept by :func:`sampled_grasps`, by grasp surface, centre of mass, count and seed.
+_sampled = IdentityCache(32)
 
 
 def sampled_grasps(obj, count: int, seed: int) -> list[Grasp]:
@@ -204,20 +204,19 @@ def sampled_grasps(obj, count: int, seed: int) -> list[Grasp]:
     (7 of 10 s for two candidates of a one-box plan).
     """
     surface = grasp_surface(obj)
-    key = (id(surface), obj.center_of_mass, count, seed)
-    entry = _sampled.get(key)
-    if entry is None or entry[0] is not surface:  # the surface is kept: its id is not reused
-        grasps = sample_grasps(
-            surface,
-            num_samples=count,
-            seed=seed,
-            center_of_mass=obj.center_of_mass,
-            min_width=MIN_GRASP_WIDTH,
+
+    def compute() -> tuple[Grasp, ...]:
+        return tuple(
+            sample_grasps(
+                surface,
+                num_samples=count,
+                seed=seed,
+                center_of_mass=obj.center_of_mass,
+                min_width=MIN_GRASP_WIDTH,
+            )
         )
-        if len(_sampled) >= _SAMPLED_KEPT:
-            _sampled.pop(next(iter(_sampled)))
-        entry = _sampled[key] = (surface, tuple(grasps))
-    return list(entry[1])
+
+    return list(_sampled.get(surface, (obj.center_of_mass, count, seed), compute))
 
 
 @dataclass(frozen=True)
