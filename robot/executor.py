@@ -564,7 +564,8 @@ class Executor:
             return Segment("release", None, gripper=segment.gripper)  # open where it stopped
         if segment.name == "retreat":
             # The guard stopped the descent early: retreat from where the arm is.
-            retreat = plan_retreat(planner, q, APPROACH, speed=self.config.speed)
+            place = self._ran.place_pose
+            retreat = plan_retreat(planner, q, APPROACH, place=place, speed=self.config.speed)
             if not isinstance(retreat, TimedTrajectory):
                 return f"retreat after the guarded stop: {retreat}"
             return Segment("retreat", retreat, gripper=segment.gripper)

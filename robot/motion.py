@@ -155,7 +155,13 @@ RETRACE_WAYPOINTS = 12
 
 
 def plan_retreat(
-    planner: Planner, q, distance: float, *, speed: float = 0.5, dt: float = 0.01
+    planner: Planner,
+    q,
+    distance: float,
+    *,
+    place=None,
+    speed: float = 0.5,
+    dt: float = 0.01,
 ) -> TimedTrajectory | PlanningFailure:
     """A straight, collision-checked retreat of ``distance`` back along the TCP's z axis from ``q``.
 
@@ -163,9 +169,30 @@ def plan_retreat(
     the planned retreat no longer starts where the arm is. (Straight up instead, for a side
     grasp, slid the open fingers up along a placed bottle and left the hand around its neck:
     the next object's plans all started in collision.)
+
+    With ``place`` (the TCP's place pose ``(7,)``), an arm below it first rises straight up to
+    its height, unchecked as the descent's overshoot below it was: down there the fingertips
+    are within the planner's clearance of the support the object was let go on (the retreat
+    from a cup set on a tower was refused 6 % along, each time).
     """
-    path = _retreat_line(planner, np.asarray(q, dtype=float), distance)
-    return _timed(planner, path, "retreat", speed, dt)
+    q = np.asarray(q, dtype=float)
+    up = q[None] if place is None else _up_to(planner, q, np.asarray(place, dtype=float))
+    line = _retreat_line(planner, up[-1], distance)
+    if isinstance(line, PlanningFailure):
+        return _timed(planner, line, "retreat", speed, dt)
+    return _timed(planner, np.vstack([up, line[1:]]), "retreat", speed, dt)
+
+
+def _up_to(planner: Planner, q: np.ndarray, place: np.ndarray) -> np.ndarray:
+    """The joint path from ``q`` straight up to the height of ``place`` (``q`` alone where it
+    is at that height or above, or where no line leads up).
+    """
+    tcp = planner.fk(q)
+    rise = float(place[2] - tcp[2])
+    if rise <= 1e-4:
+        return q[None]
+    path = planner.plan_line(q, planner.offset_pose(tcp, [0.0, 0.0, rise]), check_collision=False)
+    return q[None] if isinstance(path, PlanningFailure) else np.asarray(path, dtype=float)
 
 
 def retrace(
@@ -337,8 +364,8 @@ def _place_and_retreat(
     if isinstance(placing, PlanningFailure):
         return placing
     planner.detach()
-    q = placing[-1].trajectory.qpos[-1]
-    back = plan_retreat(planner, q, job.approach, speed=job.speed, dt=job.dt)
+    q = placing[-1].trajectory.qpos[-1]  # the descent's end: its overshoot below the place
+    back = plan_retreat(planner, q, job.approach, place=job.place, speed=job.speed, dt=job.dt)
     if isinstance(back, PlanningFailure):
         return back
     return [*placing, Segment("retreat", back)]

@@ -10,6 +10,7 @@ from robot.motion import (
     PlanningFailure,
     check_trajectory,
     plan_pick_and_place,
+    plan_retreat,
     table_box,
     time_checked,
     time_path,
@@ -328,3 +329,27 @@ def mesh_points_of_box(size, centre) -> np.ndarray:
     from robot.motion import mesh_points
 
     return mesh_points(trimesh.creation.box(size), (*centre, 1.0, 0.0, 0.0, 0.0))
+
+
+def test_a_retreat_from_below_the_place_rises_to_it_before_its_checked_line():
+    """The descent aims 1 cm below the place pose, unchecked; from down there the fingertips
+    are within the clearance of the support the object was let go on, and the straight
+    retreat was refused at its first samples (a cup set on a Stacking tower, end to end)."""
+    pl = Planner()
+    support = mesh_points_of_box((0.12, 0.12, 0.05), (0.05, 0.2, 0.025))
+    pl.set_obstacles(Obstacles([table_box()], support))
+    place = np.array([0.05, 0.2, 0.07, *DOWN])  # the fingertips clear the support's top
+    q = pl.solve_ik(place, Q0)
+    low = pl.plan_line(q, pl.offset_pose(place, [0, 0, -0.01]), check_collision=False)[-1]
+    assert pl.collisions(low)  # the fingers within the points' clearance
+    refused = plan_retreat(pl, low, 0.08)
+    assert isinstance(refused, PlanningFailure) and "finger-point_cloud" in refused.reason
+    back = plan_retreat(pl, low, 0.08, place=place)
+    assert not isinstance(back, PlanningFailure), back
+    assert np.abs(back.qpos[0] - low).max() < 1e-9
+    heights = [pl.fk(q)[2] for q in back.qpos]
+    assert heights[-1] == pytest.approx(0.07 + 0.08, abs=1e-3)  # up to the place, then 8 cm
+    assert min(heights) >= 0.06 - 1e-4 and np.all(np.diff(heights) > -1e-4)
+    # an arm at or above the place pose retreats as before
+    at = plan_retreat(pl, q, 0.08, place=place)
+    assert pl.fk(at.qpos[-1])[2] == pytest.approx(0.15, abs=1e-3)
