@@ -27,8 +27,9 @@ def make_env(env_id: str, scene: str | None, **kwargs):
 def processes(requested: int | None, backend: str, default: int | None = None) -> int | None:
     """The ``num_workers`` of an env for ``--processes``: the request, else ``default``.
 
-    None (neither given) leaves the choice to the env, where it is built: every core on the
-    CPU, one process on the GPU (:func:`simify_gym.env.resolve_workers`). So with
+    None (neither given) leaves the choice to the env, where it is built: on the CPU one per
+    128 rollouts of a step up to every core, one process on the GPU
+    (:func:`simify_gym.env.resolve_workers`). So with
     ``--processes`` left out on a CUDA machine, where ``--sim-backend auto`` picks the GPU, the
     job runs in one process, and a Ray worker decides on its own node.
 

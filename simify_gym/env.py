@@ -45,6 +45,10 @@ from simify_scene.scene_format import SceneSpec, load_scene
 BACKENDS = ("auto", "cpu", "gpu")
 DEFAULT_SEED = 2022  # ManiSkill seeds a new env with 2022 too
 CPU_MAX_COPIES = 128  # copies per CPU process where max_copies is left out (see EnvConfig)
+#: Rollouts per step that a CPU worker process is started for where ``num_workers`` is left
+#: out: a worker takes seconds to start (it imports ManiSkill and builds its copies) and one
+#: process runs 128 rollouts of a step in well under one (docs/results.md, Throughput).
+ENVS_PER_WORKER = 128
 _NOISE_TAG = 0x4E4F4953  # "NOIS": mixed into the key of the noise stream
 
 
@@ -86,13 +90,15 @@ def resolve_backend(sim_backend: str) -> str:
     return backend
 
 
-def resolve_workers(backend: str, num_workers: int | None) -> int:
+def resolve_workers(backend: str, num_workers: int | None, batch_size: int | None = None) -> int:
     """Processes of an env on a resolved backend (``"cpu"`` or ``"gpu"``).
 
     Args:
         backend: What :func:`resolve_backend` gave, in the process that builds the env (a Ray
             worker resolves ``"auto"`` on its own node, not the driver's).
-        num_workers: The request; None: every core on the CPU, one process on the GPU.
+        num_workers: The request; None: one process on the GPU; on the CPU one per
+            :data:`ENVS_PER_WORKER` rollouts of a step (``batch_size``), up to every core.
+        batch_size: Rollouts per step (None: as many as the cores take).
 
     Returns:
         The number of processes.
@@ -101,7 +107,12 @@ def resolve_workers(backend: str, num_workers: int | None) -> int:
         ValueError: More than one process asked for on the GPU, which runs every copy in one.
     """
     if num_workers is None:
-        return 1 if backend == "gpu" else max(1, os.cpu_count() or 1)
+        if backend == "gpu":
+            return 1
+        cores = max(1, os.cpu_count() or 1)
+        if batch_size is None:
+            return cores
+        return max(1, min(cores, batch_size // ENVS_PER_WORKER))
     if backend == "gpu" and num_workers > 1:
         raise ValueError(
             f"num_workers > 1 is for the CPU backend only (got {num_workers} with the GPU"
@@ -231,7 +242,7 @@ class ArrangementEnv(BaseEnv):
         """Where the rollouts run: the backend, processes, copies and body-state backend."""
         self.backend_name = resolve_backend(config.sim_backend)
         self.batch_size = num_envs
-        self.num_workers = resolve_workers(self.backend_name, config.num_workers)
+        self.num_workers = resolve_workers(self.backend_name, config.num_workers, num_envs)
         # Simulated copies: more rollouts than copies are run by refilling finished copies.
         self.max_copies = resolve_max_copies(self.backend_name, num_envs, config.max_copies)
         self.num_copies = min(num_envs, self.max_copies)

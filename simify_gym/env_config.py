@@ -29,8 +29,9 @@ class EnvConfig:
         settle: When a placement counts as settled (a :class:`SettleConfig`, or a dict of its
             fields).
         num_workers: CPU only: spread the copies over this many processes (one per core).
-            None: every core on the CPU, one process on the GPU, resolved where the env is
-            built (:func:`~simify_gym.env.resolve_workers`).
+            None: on the CPU one per 128 rollouts of a step, up to every core; one process
+            on the GPU; resolved where the env is built
+            (:func:`~simify_gym.env.resolve_workers`).
         max_copies: Simulate at most this many copies at once per process (per worker with
             ``num_workers``); a larger batch refills copies as their episodes finish. None:
             128 on the CPU (measured here, a CPU scene is fastest per rollout with 64-256

@@ -24,7 +24,7 @@ def add_parser(sub) -> None:
         "--processes",
         type=int,
         default=None,
-        help="CPU processes (default: cores on the CPU, 1 on the GPU)",
+        help="CPU processes (default: 1 per 128 envs up to the cores on the CPU, 1 on the GPU)",
     )
     ev.add_argument("--seed", type=int, default=12345)
     ev.add_argument("--sim-backend", default="auto", choices=["auto", "cpu", "gpu"])

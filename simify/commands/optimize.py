@@ -125,7 +125,8 @@ def _add_compute_arguments(opt) -> None:
         "--processes",
         type=int,
         default=None,
-        help="CPU processes of the env's copies (default: cores on the CPU, 1 on the GPU; 1 per"
+        help="CPU processes of the env's copies (default: 1 per 128 envs up to the cores on the"
+        " CPU, 1 on the GPU; 1 per"
         " Ray worker with --workers)",
     )
     opt.add_argument(

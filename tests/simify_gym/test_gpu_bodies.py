@@ -19,7 +19,13 @@ from scipy import stats
 import simify_gym  # noqa: F401  (registers the env ids)
 from simify.envs import processes
 from simify_gym import Arrangement, EnvConfig
-from simify_gym.env import gpu_memory_config, resolve_backend, resolve_max_copies, resolve_workers
+from simify_gym.env import (
+    ENVS_PER_WORKER,
+    gpu_memory_config,
+    resolve_backend,
+    resolve_max_copies,
+    resolve_workers,
+)
 from simify_gym.sim.bodies import GpuBodies
 from tests.conftest import SIDE_X, TOWER_HEIGHT
 from tests.simify_gym.fake_gpu_scene import (
@@ -266,6 +272,11 @@ def test_processes_default_to_one_where_auto_picks_the_gpu(cuda, monkeypatch):
     assert processes(3, "auto") == 3
     assert resolve_workers(resolve_backend("auto"), processes(None, "auto")) == 6
     assert resolve_workers("cpu", 2) == 2
+    # left out, a small batch runs in one process: a worker costs more to start than it saves
+    assert resolve_workers("cpu", None, batch_size=32) == 1
+    assert resolve_workers("cpu", None, batch_size=2 * ENVS_PER_WORKER) == 2
+    assert resolve_workers("cpu", None, batch_size=1024) == 6
+    assert resolve_workers("cpu", 2, batch_size=32) == 2  # asked for: as asked
 
 
 def test_max_copies_default_is_the_whole_batch_on_the_gpu_only():
