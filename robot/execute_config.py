@@ -20,7 +20,9 @@ class ExecuteConfig:
         grasps_to_try: Reachable grasps handed to the planner, best first, per object.
         planning_budget: Seconds the planner may spend on one attempt's grasps (ranking
             included) before no further grasp is handed to it (a grasp that fails on a
-            straight line costs about 0.1 s, one whose RRT never connects about 1 s).
+            straight line costs about 0.1 s, one whose RRT never connects about 1 s). The
+            third object of a crowded Stacking layout took 5.4-5.5 s to plan where 4 s gave
+            up (benchmarks/end_to_end.py, layout 2: 9 of 10 placed at 8 s, 7 of 10 at 4 s).
         rank_pool: Test at most this many of the best collision-free grasps for reachability
             (None: all).
         place_tolerance: An object released farther than this from its goal (m) failed at
@@ -61,7 +63,7 @@ class ExecuteConfig:
     speed: float = 0.5
     grasp_samples: int = 400
     grasps_to_try: int = 16
-    planning_budget: float = 4.0
+    planning_budget: float = 8.0
     rank_pool: int | None = None
     place_tolerance: float = 0.03
     settle_time: float = 1.0
