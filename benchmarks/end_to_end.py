@@ -304,6 +304,8 @@ def budget_of(args) -> Budget:
     """The default budget, or the quick one (a smoke test)."""
     # The checks run to the end: a time limit would make the chosen plan depend on the load.
     # The chain stops at the evaluation: the plan is executed in the true world, not here.
+    # The execution's arguments stay those of the jobs kept before (a dry run), which a rerun
+    # into a kept folder compares with its record.
     config = PipelineConfig(
         task="stacking",
         driver="dry-run",

@@ -126,8 +126,7 @@ def _add_compute_arguments(opt) -> None:
         type=int,
         default=None,
         help="CPU processes of the env's copies (default: 1 per 128 envs up to the cores on the"
-        " CPU, 1 on the GPU; 1 per"
-        " Ray worker with --workers)",
+        " CPU, 1 on the GPU; 1 per Ray worker with --workers)",
     )
     opt.add_argument(
         "--workers",
