@@ -8,12 +8,15 @@ answers the executor in the found names and frames.
 import numpy as np
 import pytest
 
+from real2sim.frames import look_at
 from robot.cameras import SimCamera
 from robot.drivers.base import DriverError
+from robot.drivers.dry_run import DryRunDriver
 from robot.drivers.sim import SimDriver
 from robot.executor import ExecuteConfig, Executor
 from robot.perception import RegisteredPoses, pose_surface_error
 from robot.pick_planning import READY
+from robot.planning import Planner
 from simify_gym.builtin import builtin_scene_dir
 from simify_gym.tasks import SettledScene, make_task
 from simify_scene.correspondence import match_scenes
@@ -151,3 +154,32 @@ def test_registered_perception_is_refused_in_another_world(tmp_path, truth):
     camera = SimCamera(truth, lambda name: truth.object(name).initial_pose.as_array(), np.eye(4))
     with pytest.raises(ValueError, match="use masks='segmenter'"):
         RegisteredPoses(found, camera, "renderer")
+
+
+def test_an_object_the_hand_hides_is_looked_at_again_from_the_ready_pose(tmp_path, truth):
+    """Back from placing the box, the hand stands between the camera and the roll: the arm
+    goes to the ready pose and looks again before it plans the roll's pick."""
+    found = found_scene(tmp_path)
+    goals = {"object_1": (-0.1, -0.26, 0.046), "object_3": (0.0, 0.15, 0.026)}
+    # where the hand stands after the box's retreat (as planned: a dry run plans the same)
+    rehearsal = Executor(found, DryRunDriver(tmp_path / "rehearsal.json"), log=None)
+    report = rehearsal.run(_plan(goals))
+    retreat = next(r for s, r in rehearsal.sent if s.name == "retreat")
+    hand = Planner(report.base_pose).link_poses(retreat.qpos, 0.08)["panda_hand"][:3]
+    roll = np.asarray(found.object("object_3").initial_pose.p)
+    camera = look_at(roll + 2.5 * (hand - roll), roll)  # the hand on the line of sight
+    said = []
+    executor = Executor(
+        found, SimDriver(world=match_scenes(found, truth)), log=said.append,
+        config=ExecuteConfig(perception="segmented", camera_pose=camera),
+    )  # fmt: skip
+    report = executor.run(_plan(goals))
+    assert [o.ok for o in report.objects] == [True, True], [o.reason for o in report.objects]
+    assert "object_3: not seen with the arm in view; looking again from the ready pose" in said
+    points = [k["points"] for k in executor.perceive.looks if k["name"] == "object_3"]
+    assert points[1] < 50 < 1000 < points[2], points  # hidden by the hand, then seen
+    sent = [s.name for s, _ in executor.sent]
+    to_ready = sent.index("retreat") + 1  # the move out of the way, right after the retreat
+    segment, result = executor.sent[to_ready]
+    assert segment.name == "approach" and result.ok
+    assert np.allclose(segment.trajectory.qpos[-1], READY)
