@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import trimesh
-from scipy.spatial import ConvexHull
+from scipy.spatial import ConvexHull, QhullError
 
 #: PhysX's limits on a GPU-cooked convex hull (``gpuMaxVertsLimit``, ``gpuMaxFacesLimit``), and
 #: the most vertices of one polygon the GPU's contact generation takes.
@@ -196,12 +196,20 @@ def _cheapest_vertices(hull: Hull) -> list[int]:
 def _flat_vertices(hull: Hull) -> list[int]:
     """Vertices less than :data:`MIN_PROMINENCE` beyond the hull of the others, least first."""
     # within the limits, 64 vertices at most: each is measured against the hull of the others
-    prominence = np.array(
-        [hull.without([v]).depth_of(point) for v, point in enumerate(hull.vertices)]
-    )
+    prominence = np.array([_prominence(hull, v) for v in range(len(hull.vertices))])
     flat = np.flatnonzero(prominence < MIN_PROMINENCE)
     order = flat[np.argsort(prominence[flat], kind="stable")]
     return _independent(order, hull.neighbours(), len(order))
+
+
+def _prominence(hull: Hull, vertex: int) -> float:
+    """How far (m) ``vertex`` stands beyond the hull of the others; infinite where they are flat
+    (a thin CoACD part's four coplanar corners and one more: without it, no hull is left).
+    """
+    try:
+        return hull.without([vertex]).depth_of(hull.vertices[vertex])
+    except QhullError:
+        return float("inf")
 
 
 def _heights(hull: Hull, neighbours: list[set[int]]) -> np.ndarray:

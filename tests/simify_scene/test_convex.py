@@ -12,6 +12,7 @@ from simify_scene.convex import (
     MIN_PROMINENCE,
     TOLERANCE,
     Hull,
+    gpu_compatible_hull,
     gpu_compatible_parts,
     gpu_problems,
 )
@@ -58,3 +59,11 @@ def test_a_box_is_left_as_it_is():
     box = trimesh.creation.box((0.1, 0.05, 0.02))
     (piece,) = gpu_compatible_parts(box)
     assert np.allclose(np.sort(piece.vertices, axis=0), np.sort(box.vertices, axis=0))
+
+
+def test_a_thin_cap_whose_other_corners_are_flat_keeps_them():
+    # a half cut off near a vertex: the cut's four points on the plane and that vertex 0.5 mm
+    # beyond it; without the vertex qhull has no hull (the benchmark's real2sim crashed so)
+    square = [[0, 0, 0], [0.013, 0, 0], [0.013, 0.013, 0], [0, 0.013, 0]]
+    cap = gpu_compatible_hull(np.array([*square, [0.006, 0.007, 0.0005]]))
+    assert len(cap.vertices) == 5 and cap.mesh().volume > 0
