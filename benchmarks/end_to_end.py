@@ -325,7 +325,9 @@ def budget_of(args) -> Budget:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="one small layout, a short search")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--seed", type=int, default=0, help="the capture's noise, the search's and the executions'"
+    )
     parser.add_argument("--keep", default=None, help="keep the jobs' folders here (and reuse)")
     parser.add_argument("--tasks", nargs="+", default=list(LAYOUTS), choices=list(LAYOUTS))
     parser.add_argument("--layouts", type=int, nargs="+", default=None, help="default: all")
@@ -346,7 +348,7 @@ def main() -> None:
             if args.layouts is None or i in args.layouts:
                 for row in run_layout(task, layout, root / f"{task}_{i}", args.methods, budget,
                                       args.seed):  # fmt: skip
-                    rows.append({**row, "layout": i})
+                    rows.append({**row, "layout": i, "seed": args.seed})
                 # written after every layout: a long run's finished layouts are kept
                 result = {"quick": args.quick, "executions": budget.executions, "rows": rows}
                 atomic_write_text(args.out, json.dumps(result, indent=2) + "\n")
