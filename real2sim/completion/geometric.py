@@ -38,7 +38,7 @@ from real2sim.completion.evidence import (
     point_distances,
     smooth_points,
 )
-from real2sim.completion.primitives import fit_box, fit_extrusion, fit_mirror
+from real2sim.completion.primitives import fit_box, fit_extrusion, fit_mirror, round_edges
 from real2sim.completion.revolution import fit_revolution
 from real2sim.completion.sections import fit_top_mirror
 from real2sim.frames import RGBDFrame
@@ -48,6 +48,13 @@ from real2sim.observations import ObjectObservation
 CANDIDATES = ("box", "revolution", "sections", "extrusion", "mirror", "hull")
 
 _CLIP = 0.02
+#: Edge radius of box and extrusion fits (m): sharp by default. The YCB scans' box ends lie 3-4
+#: mm below their middles in their outer fifth, so a sugar box set upright under a soup can let
+#: the can fall off in 69 % of noisy rollouts on the scan, 38 % on the sharp fit and 53 % with
+#: 4 mm edges. Searched on 4 mm edges, Stacking's seed-1 captures scored the same in their true
+#: worlds (58.5 against 58.4 %), their expectation nearer it (67.6 against 74.9 %): the search
+#: finds other narrow towers (docs/results.md, "Rounded edges").
+EDGE_RADIUS = 0.0
 #: The sections fit widened across is kept unless it scores this much worse (m): a near tie
 #: says the view cannot tell, and a whole bottle is then a better guess than half of one.
 _WIDEN_TIE = 0.0005
@@ -101,6 +108,10 @@ class GeometricCompleter(Completer):
         min_height: An object lower than this (m) is too flat: the hull fallback, with a note.
         max_points: Points used for fitting and scoring (a seeded random subset).
         cell: Profile grid cell of the revolution fit (m).
+        edge_radius: Radius (m) the edges of a nearly convex ``box`` or ``extrusion`` fit are
+            rounded to (:func:`real2sim.completion.primitives.round_edges`); 0 (the default,
+            :data:`EDGE_RADIUS`) keeps them sharp. Real boxes' are not: an object set on a
+            sharp-edged fit can stand where it falls off the real box.
     """
 
     def __init__(
@@ -111,6 +122,7 @@ class GeometricCompleter(Completer):
         min_height: float = 0.005,
         max_points: int = 6000,
         cell: float = 0.0015,
+        edge_radius: float = EDGE_RADIUS,
     ):
         unknown = sorted(set(candidates) - set(CANDIDATES))
         if unknown:
@@ -121,6 +133,9 @@ class GeometricCompleter(Completer):
         self.min_height = min_height
         self.max_points = max_points
         self.cell = cell
+        if edge_radius < 0:
+            raise ValueError(f"edge_radius must be >= 0 (m), got {edge_radius}")
+        self.edge_radius = edge_radius
 
     def complete(self, observation: ObjectObservation, frames: list[RGBDFrame]) -> Completion:
         """Fit every candidate, score it against the view, return the best (see module doc)."""
@@ -176,6 +191,8 @@ class GeometricCompleter(Completer):
         best = min(results, key=lambda k: results[k][1])
         mesh, _, residual, _ = results[best]
         notes.append(f"chose {best}")
+        if best in ("box", "extrusion") and self.edge_radius > 0:
+            mesh = self._rounded(mesh, notes)
         return Completion(
             mesh=mesh,
             fit=best,
@@ -184,6 +201,14 @@ class GeometricCompleter(Completer):
             backend=self.name,
             scores={k: v[1] for k, v in results.items()},
         )
+
+    def _rounded(self, mesh: trimesh.Trimesh, notes: list[str]) -> trimesh.Trimesh:
+        rounded = round_edges(mesh, self.edge_radius)
+        if rounded is None:
+            notes.append("edges left sharp (not convex, or too small for the radius)")
+            return mesh
+        notes.append(f"edges rounded to {self.edge_radius * 1000:.0f} mm")
+        return rounded
 
     def _revolution(
         self, points: np.ndarray, normals: np.ndarray, free_space: FreeSpace, notes: list[str]

@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 import trimesh
 from scipy import ndimage
-from scipy.spatial import cKDTree
+from scipy.spatial import HalfspaceIntersection, cKDTree
 
 from real2sim.completion.evidence import FreeSpace, hull_with_table
 
@@ -34,6 +34,39 @@ def fit_box(points: np.ndarray) -> trimesh.Trimesh:
     pose[:3, 3] = [centre[0], centre[1], height / 2]
     box.apply_transform(pose)
     return box
+
+
+#: Share of its hull's volume above which a fit counts as convex for :func:`round_edges`.
+NEARLY_CONVEX = 0.9
+
+
+def round_edges(mesh: trimesh.Trimesh, radius: float) -> trimesh.Trimesh | None:
+    """The convex hull of a nearly convex ``mesh``, its edges and corners rounded to ``radius`` (m).
+
+    Every face moves in by ``radius`` and the smaller solid grows back by a ball of it (the hull
+    of balls at its corners), so the faces stay where they were and only the edges turn round.
+    A box standing on its end keeps its height; the flat part of each face shrinks by the radius
+    on every side. A box's extruded outline is nearly convex, its dents the view's noise (a sugar
+    box's: 91 % of its hull): the hull is rounded.
+
+    Returns:
+        The rounded mesh; None where ``mesh`` is not nearly convex (its volume under
+        :data:`NEARLY_CONVEX` of its hull's) or is too small for the radius (its smallest extent
+        under four radii).
+    """
+    hull = mesh.convex_hull
+    if mesh.volume < NEARLY_CONVEX * hull.volume or hull.extents.min() < 4 * radius:
+        return None
+    normals = hull.face_normals
+    offsets = -np.einsum("ij,ij->i", normals, hull.triangles_center) + radius
+    inner = HalfspaceIntersection(np.column_stack([normals, offsets]), hull.centroid)
+    # the ball's points, and its points along every face's normal: each face's plane is touched
+    directions = np.unique(
+        np.round(np.vstack([normals, trimesh.creation.icosphere(0).vertices]), 6), axis=0
+    )
+    corners = np.unique(np.round(inner.intersections, 7), axis=0)
+    ball = radius * directions / np.linalg.norm(directions, axis=1, keepdims=True)
+    return trimesh.convex.convex_hull((corners[:, None, :] + ball[None]).reshape(-1, 3))
 
 
 def _triangulate(polygon: np.ndarray) -> np.ndarray:

@@ -15,6 +15,7 @@ from real2sim.completion import (
 )
 from real2sim.completion.evidence import point_distances
 from real2sim.completion.image_to_3d import ImageTo3DCompleter, _local_path, scale_to_observation
+from real2sim.completion.primitives import extrude, round_edges
 from real2sim.completion.revolution import lathe
 from real2sim.depth_noise import DepthNoise
 from real2sim.frames import Intrinsics, look_at
@@ -84,6 +85,44 @@ def test_box_completed_to_its_size():
     extents = np.sort(trimesh.bounds.oriented_bounds_2D(result.mesh.vertices[:, :2])[1])
     np.testing.assert_allclose(extents, [0.08, 0.12], atol=0.005)
     assert abs(result.mesh.volume - truth.volume) < 0.12 * truth.volume
+
+
+def _flat_top(mesh: trimesh.Trimesh) -> np.ndarray:
+    """The sorted (x, y) sides of the part of a mesh's top that is flat (at its full height)."""
+    top = mesh.vertices[mesh.vertices[:, 2] > mesh.bounds[1, 2] - 1e-5]
+    return np.sort(trimesh.bounds.oriented_bounds_2D(top[:, :2])[1])
+
+
+def test_round_edges_keeps_the_faces_and_rounds_the_rest():
+    box = _on_table(trimesh.creation.box([0.045, 0.092, 0.176]), yaw=0.3)
+    rounded = round_edges(box, 0.004)
+    assert rounded.is_watertight
+    # every face stays where it was
+    np.testing.assert_allclose(rounded.bounds[:, 2], [0.0, 0.176], atol=1e-9)
+    sides = trimesh.bounds.oriented_bounds_2D(rounded.vertices[:, :2])[1]
+    np.testing.assert_allclose(np.sort(sides), [0.045, 0.092], atol=1e-6)
+    np.testing.assert_allclose(_flat_top(rounded), [0.037, 0.084], atol=1e-6)
+    assert 0.98 * box.volume < rounded.volume < box.volume
+    ell = extrude(
+        np.array([[0, 0], [0.1, 0], [0.1, 0.03], [0.03, 0.03], [0.03, 0.1], [0, 0.1]]), 0.05
+    )
+    assert round_edges(ell, 0.004) is None  # not convex: its edges are left as they are
+    assert round_edges(trimesh.creation.box([0.012, 0.05, 0.05]), 0.004) is None  # too thin
+
+
+def test_a_box_fit_rounds_its_edges_when_asked():
+    truth = _on_table(trimesh.creation.box([0.08, 0.12, 0.06]), yaw=0.4)
+    obs, frames = _view(truth)
+    sharp = make_completer("geometric").complete(obs, frames)
+    rounded = make_completer("geometric", edge_radius=0.004).complete(obs, frames)
+    assert rounded.fit == sharp.fit and rounded.fit in ("box", "extrusion")
+    assert "edges rounded to 4 mm" in rounded.notes
+    # the same fit; its top's flat part is 4 mm in from the edge on every side
+    side = np.sort(trimesh.bounds.oriented_bounds_2D(sharp.mesh.vertices[:, :2])[1])
+    np.testing.assert_allclose(_flat_top(sharp.mesh), side, atol=1e-4)
+    np.testing.assert_allclose(_flat_top(rounded.mesh), side - 0.008, atol=1e-4)
+    with pytest.raises(ValueError, match="edge_radius"):
+        make_completer("geometric", edge_radius=-0.001)
 
 
 def test_can_closed_at_the_bottom_tsdf_open(can_view):
