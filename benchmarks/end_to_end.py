@@ -28,7 +28,7 @@ validated candidate the executor can plan), then the executor's ``planning``, ``
 ``transfer`` or ``placement``. What the meshes cost a plan shows as its true score below its
 expected one.
 
-    python benchmarks/end_to_end.py [--quick] [--tasks stacking cantilever dominoes]
+    python benchmarks/end_to_end.py [--quick] [--seed 0] [--tasks stacking cantilever dominoes]
         [--layouts 0 1 2]
         [--methods geometric tsdf oracle] [--executions 5] [--keep DIR]
         [--out docs/results/end_to_end.json]
