@@ -204,7 +204,7 @@ def _flat_vertices(hull: Hull) -> list[int]:
 
 def _prominence(hull: Hull, vertex: int) -> float:
     """How far (m) ``vertex`` stands beyond the hull of the others; infinite where they are flat
-    (a thin CoACD part's four coplanar corners and one more: without it, no hull is left).
+    (a half cut off near one vertex is the cut's points and that vertex: without it, no hull).
     """
     try:
         return hull.without([vertex]).depth_of(hull.vertices[vertex])
